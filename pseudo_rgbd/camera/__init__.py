@@ -1,0 +1,3 @@
+"""Pinhole camera model and calibration readers."""
+
+from .camera import Camera  # noqa: F401

@@ -1,0 +1,128 @@
+"""Pinhole camera with Brown-Conrady distortion that scales its intrinsics with the image.
+
+Pixel convention: (u, v) with the centre of the top-left pixel at (0, 0), as OpenCV.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Intrinsics of one camera for images of ``width`` x ``height`` pixels.
+
+    dist: OpenCV order (k1, k2, p1, p2, k3). bf: stereo baseline times fx (pixels*metres),
+    as in ORB-SLAM2 settings, or None. depth_map_factor: depth PNG units per metre, or None.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    dist: tuple = field(default=(0.0, 0.0, 0.0, 0.0, 0.0))
+    fps: float | None = None
+    bf: float | None = None
+    depth_map_factor: float | None = None
+
+    @property
+    def K(self) -> np.ndarray:
+        """3x3 intrinsic matrix (float64)."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) in pixels."""
+        return (self.width, self.height)
+
+    @property
+    def dist_coeffs(self) -> np.ndarray:
+        return np.asarray(self.dist, dtype=np.float64)
+
+    @property
+    def has_distortion(self) -> bool:
+        return bool(np.any(np.abs(self.dist_coeffs) > 0))
+
+    @staticmethod
+    def from_K(K: np.ndarray, width: int, height: int, **kw) -> "Camera":
+        K = np.asarray(K, dtype=np.float64)
+        return Camera(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), int(width), int(height), **kw)
+
+    def scaled(self, width: int, height: int) -> "Camera":
+        """The same camera for the image resized to (width, height).
+
+        Uses the pixel-centre-exact mapping u' = (u + 0.5) * sx - 0.5 (as cv2.resize); bf scales with fx.
+        """
+        sx, sy = width / self.width, height / self.height
+        return replace(
+            self,
+            fx=self.fx * sx,
+            fy=self.fy * sy,
+            cx=(self.cx + 0.5) * sx - 0.5,
+            cy=(self.cy + 0.5) * sy - 0.5,
+            width=int(width),
+            height=int(height),
+            bf=None if self.bf is None else self.bf * sx,
+        )
+
+    def cropped(self, x0: int, y0: int, width: int, height: int) -> "Camera":
+        """The same camera for the crop [x0, x0+width) x [y0, y0+height)."""
+        if x0 < 0 or y0 < 0 or x0 + width > self.width or y0 + height > self.height:
+            raise ValueError(f"crop {x0},{y0},{width}x{height} outside image {self.width}x{self.height}")
+        return replace(self, cx=self.cx - x0, cy=self.cy - y0, width=int(width), height=int(height))
+
+    def flipped(self) -> "Camera":
+        """The same camera for the horizontally mirrored image."""
+        return replace(self, cx=self.width - 1 - self.cx)
+
+    def undistorted(self) -> "Camera":
+        """The pinhole camera of the undistorted image (same K, no distortion)."""
+        return replace(self, dist=(0.0, 0.0, 0.0, 0.0, 0.0))
+
+    def undistort_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """cv2.remap maps (map_x, map_y) from the distorted image to the undistorted one, same K."""
+        import cv2
+
+        return cv2.initUndistortRectifyMap(
+            self.K, self.dist_coeffs, None, self.K, (self.width, self.height), cv2.CV_32FC1
+        )
+
+    def undistort_points(self, uv: np.ndarray) -> np.ndarray:
+        """Undistorted pixel coordinates (N,2) of distorted pixels (N,2), same K."""
+        if not self.has_distortion or len(uv) == 0:
+            return np.asarray(uv, dtype=np.float64)
+        import cv2
+
+        pts = np.asarray(uv, dtype=np.float64).reshape(-1, 1, 2)
+        return cv2.undistortPoints(pts, self.K, self.dist_coeffs, P=self.K).reshape(-1, 2)
+
+    def project(self, X_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (N,2) and depths (N,) of camera-frame points (N,3) (no distortion)."""
+        z = X_c[:, 2]
+        zs = np.where(np.abs(z) < 1e-12, 1e-12, z)
+        u = self.fx * X_c[:, 0] / zs + self.cx
+        v = self.fy * X_c[:, 1] / zs + self.cy
+        return np.stack([u, v], 1), z
+
+    def backproject(self, uv: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """Camera-frame points (N,3) of pixels (N,2) at z-depths (N,)."""
+        x = (uv[:, 0] - self.cx) / self.fx * depth
+        y = (uv[:, 1] - self.cy) / self.fy * depth
+        return np.stack([x, y, depth], 1)
+
+    def backproject_depth(self, depth: np.ndarray) -> np.ndarray:
+        """Camera-frame points (H,W,3) of a full z-depth map (H,W) in metres."""
+        h, w = depth.shape
+        u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        return np.stack([(u - self.cx) / self.fx * depth, (v - self.cy) / self.fy * depth, depth], -1)
+
+    def to_dict(self) -> dict:
+        return {
+            "fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy,
+            "width": self.width, "height": self.height, "distortion": list(self.dist),
+            "fps": self.fps, "bf": self.bf, "depth_map_factor": self.depth_map_factor,
+        }

@@ -1,0 +1,1 @@
+"""Command-line interface: `pseudo-rgbd <command>`; one module per command group."""

@@ -1,0 +1,54 @@
+"""Entry point of the `pseudo-rgbd` console script.
+
+Each command lives in ``pseudo_rgbd/cli/cmd_<name>.py`` exposing ``register(subparsers)``,
+which adds its parser and sets ``func`` (called with the parsed args, returns an exit code).
+User errors (PseudoRGBDError) are printed as one line without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from ..errors import PseudoRGBDError
+
+COMMANDS = ["run", "demo", "train", "adapt", "export", "depth", "eval", "synth", "vocab", "rectify"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pseudo-rgbd",
+        description="Monocular video -> trajectory + dense map (SC-Depth + Pseudo-RGBD SLAM).",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        modname = f"{__package__}.cmd_{name}"
+        try:
+            mod = importlib.import_module(modname)
+        except ModuleNotFoundError as e:
+            if e.name == modname:
+                continue  # command not built in this version
+            raise
+        mod.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except PseudoRGBDError as e:
+        print(f"pseudo-rgbd {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"pseudo-rgbd {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,30 @@
+"""Errors raised for bad user input. The CLI prints them as one line, no traceback."""
+
+
+class PseudoRGBDError(Exception):
+    """Base class of every user-facing error of pseudo-rgbd."""
+
+
+class CalibrationError(PseudoRGBDError):
+    """A calibration file is missing, unreadable, or has a missing/invalid field."""
+
+    def __init__(self, path, field: str | None, expected: str):
+        where = f"{path}" + (f": field '{field}'" if field else "")
+        super().__init__(f"calibration {where}: expected {expected}")
+        self.path, self.field, self.expected = path, field, expected
+
+
+class SequenceError(PseudoRGBDError):
+    """An input sequence (video, folder, dataset) cannot be read."""
+
+
+class TrajectoryError(PseudoRGBDError):
+    """A trajectory file cannot be parsed."""
+
+
+class ModelError(PseudoRGBDError):
+    """A model folder or checkpoint is missing or does not fit the input."""
+
+
+class ConfigError(PseudoRGBDError):
+    """A config file or key=value override is invalid."""

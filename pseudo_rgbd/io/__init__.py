@@ -1,0 +1,1 @@
+"""Readers and writers: sequences (video, folders, datasets) and trajectories."""

@@ -1,0 +1,90 @@
+"""One frame of an input sequence and the common sequence interface."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+
+from ..camera import Camera
+from ..errors import SequenceError
+
+
+@dataclass
+class FrameData:
+    """One input frame.
+
+    index: position in the source sequence (before selection); timestamp in seconds;
+    image: (H,W,3) uint8 RGB (grayscale replicated); depth: (H,W) float32 metres, 0 = invalid,
+    or None; pose_gt: ground-truth camera-to-world 4x4 (float64) or None.
+    """
+
+    index: int
+    timestamp: float
+    image: np.ndarray
+    depth: np.ndarray | None = None
+    pose_gt: np.ndarray | None = None
+
+
+def parse_frames(spec: str | None, n: int) -> range:
+    """Indices selected by a 'START:STOP:STEP' spec (Python slice semantics) out of n frames."""
+    if spec is None or spec == "":
+        return range(n)
+    parts = spec.split(":")
+    if len(parts) > 3:
+        raise SequenceError(f"--frames '{spec}': expected START:STOP:STEP")
+    try:
+        vals = [int(p) if p.strip() != "" else None for p in parts]
+    except ValueError:
+        raise SequenceError(f"--frames '{spec}': expected integers in START:STOP:STEP") from None
+    if len(vals) == 1:
+        vals = [vals[0], None, None]
+    sl = slice(*vals)
+    if sl.step is not None and sl.step <= 0:
+        raise SequenceError(f"--frames '{spec}': STEP must be positive")
+    return range(n)[sl]
+
+
+class Sequence(ABC):
+    """A readable, indexable, streamed sequence of frames.
+
+    Subclasses implement ``_num_frames`` and ``_load(i)`` (i = source index); frames are loaded
+    lazily, one at a time, so long sequences are never held in memory.
+    """
+
+    path: str
+    camera: Camera | None = None
+
+    def __init__(self) -> None:
+        self._selection: range | None = None
+
+    @abstractmethod
+    def _num_frames(self) -> int: ...
+
+    @abstractmethod
+    def _load(self, i: int) -> FrameData: ...
+
+    def select(self, spec: str | None) -> "Sequence":
+        """Restrict to frames 'START:STOP:STEP' (applied to the source indices); returns self."""
+        self._selection = parse_frames(spec, self._num_frames())
+        return self
+
+    @property
+    def indices(self) -> range:
+        return self._selection if self._selection is not None else range(self._num_frames())
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, k: int) -> FrameData:
+        return self._load(self.indices[k])
+
+    def __iter__(self) -> Iterator[FrameData]:
+        for i in self.indices:
+            yield self._load(i)
+
+    def gt_poses(self) -> np.ndarray | None:
+        """(N,4,4) ground-truth T_wc for the selected frames, or None when the sequence has none."""
+        return None
