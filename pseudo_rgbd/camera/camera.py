@@ -98,7 +98,10 @@ class Camera:
         import cv2
 
         pts = np.asarray(uv, dtype=np.float64).reshape(-1, 1, 2)
-        return cv2.undistortPoints(pts, self.K, self.dist_coeffs, P=self.K).reshape(-1, 2)
+        # OpenCV's default of 5 fixed-point iterations leaves ~0.02 px error near the corners for
+        # k1 ~ -0.3; iterate to convergence instead.
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+        return cv2.undistortPoints(pts, self.K, self.dist_coeffs, None, None, self.K, crit).reshape(-1, 2)
 
     def project(self, X_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixels (N,2) and depths (N,) of camera-frame points (N,3) (no distortion)."""
