@@ -1,0 +1,182 @@
+"""`pseudo-rgbd eval`: trajectory evaluation.
+
+  eval kitti  KITTI odometry metrics (kitti-odom-eval): t_err %, r_err deg/100 m, ATE, RPE
+  eval ate    evo-style APE (and RPE with --rpe) between a reference and an estimate
+  eval depth  depth metrics (registered by pseudo_rgbd.learning.eval_cli when it is installed)
+Each sub-subcommand is registered by a small `_register_*` function.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import math
+from pathlib import Path
+
+from ..errors import TrajectoryError
+
+_DEPTH_MODULE = "pseudo_rgbd.learning.eval_cli"
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "eval", help="evaluate trajectories (KITTI odometry, ATE/RPE) and depth",
+        description="Evaluate estimated trajectories against ground truth.",
+    )
+    sub = p.add_subparsers(dest="eval_command", metavar="WHAT")
+    _register_kitti(sub)
+    _register_ate(sub)
+    _register_depth(sub)
+    p.set_defaults(func=lambda args: _no_subcommand(p))
+
+
+def _no_subcommand(p: argparse.ArgumentParser) -> int:
+    p.print_help()
+    return 2
+
+
+def _register_depth(sub) -> None:
+    """Add `eval depth` from the learning package if it is present."""
+    try:
+        mod = importlib.import_module(_DEPTH_MODULE)
+    except ModuleNotFoundError as e:
+        if e.name in (_DEPTH_MODULE, "pseudo_rgbd.learning"):
+            return
+        raise
+    mod.register_eval_depth(sub)
+
+
+# ----------------------------------------------------------------------------------------------
+# eval kitti
+
+
+def _register_kitti(sub) -> None:
+    from ..eval.kitti_odometry import ALIGNMENTS
+
+    p = sub.add_parser(
+        "kitti", help="KITTI odometry metrics, as kitti-odom-eval",
+        description="KITTI odometry devkit metrics (segments 100..800 m) plus ATE and RPE, with kitti-odom-eval's "
+        "conventions. Files are DIR/SS.txt in KITTI format (plain, or indexed 'frame + 12 numbers').",
+    )
+    p.add_argument("--gt-dir", required=True, type=Path, help="folder of ground-truth poses SS.txt")
+    p.add_argument("--est-dir", required=True, type=Path, help="folder of estimated poses SS.txt")
+    p.add_argument("--seqs", nargs="+", default=None, metavar="SS",
+                   help="sequences to evaluate (default: every SS.txt of --est-dir that has ground truth)")
+    p.add_argument("--align", choices=ALIGNMENTS, default="7dof",
+                   help="alignment of the estimate before evaluation (default 7dof)")
+    p.add_argument("--json", type=Path, default=None, help="write {'sequences': {SS: metrics}} to this file")
+    p.add_argument("--plot", type=Path, default=None, metavar="DIR", help="write DIR/sequence_SS.png top views (x-z)")
+    p.set_defaults(func=_run_kitti)
+
+
+def _fmt(v: float, nd: int = 4) -> str:
+    return "nan" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
+
+
+def _run_kitti(args) -> int:
+    from ..eval.kitti_odometry import evaluate_kitti_dirs
+
+    results = evaluate_kitti_dirs(args.gt_dir, args.est_dir, args.seqs, args.align)
+    header = f"{'seq':>4} {'t_err(%)':>9} {'r_err(deg/100m)':>16} {'ATE(m)':>9} {'RPE(m)':>8} {'RPE(deg)':>9} {'scale':>9} {'segs':>5}"
+    print(f"KITTI odometry evaluation ({args.align} alignment)")
+    print(header)
+    print("-" * len(header))
+    for name, r in results.items():
+        print(f"{name:>4} {_fmt(r.t_err, 3):>9} {_fmt(r.r_err, 3):>16} {_fmt(r.ate, 3):>9} {_fmt(r.rpe_trans, 4):>8} "
+              f"{_fmt(r.rpe_rot, 4):>9} {_fmt(r.scale, 4):>9} {len(r.segments):>5}")
+        if len(r.segments) == 0:
+            print(f"     warning: sequence {name} has no complete 100-800 m segment; t_err/r_err reported as 0")
+    if args.json:
+        _write_json(args.json, {"align": args.align,
+                                "sequences": {k: r.to_dict() for k, r in results.items()}})
+        print(f"wrote {args.json}")
+    if args.plot:
+        from ..eval.plot import plot_trajectories
+
+        for name, r in results.items():
+            out = plot_trajectories(Path(args.plot) / f"sequence_{name}.png", r.gt.positions, r.est.positions,
+                                    title=f"KITTI {name} ({args.align}): t_err {r.t_err:.2f}%, ATE {r.ate:.2f} m",
+                                    plane="xz")
+            print(f"wrote {out}")
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------
+# eval ate
+
+
+def _register_ate(sub) -> None:
+    from ..eval.ate import ALIGNMENTS
+
+    p = sub.add_parser(
+        "ate", help="absolute trajectory error (evo APE), optionally RPE",
+        description="APE/ATE of an estimate against a reference, as evo computes it: nearest-timestamp association "
+        "within --max-diff, Umeyama alignment, translation error statistics.",
+    )
+    p.add_argument("--ref", required=True, type=Path, help="reference (ground-truth) trajectory file")
+    p.add_argument("--est", required=True, type=Path, help="estimated trajectory file")
+    p.add_argument("--format", choices=("tum", "kitti", "euroc"), default=None,
+                   help="file format (euroc: reference is an EuRoC CSV, estimate TUM); default: detected")
+    p.add_argument("--align", choices=ALIGNMENTS, default="se3",
+                   help="se3 (evo -a), sim3 (evo -as), scale (evo -s) or none (default se3)")
+    p.add_argument("--max-diff", type=float, default=0.01, help="max. timestamp difference for association, s (0.01)")
+    p.add_argument("--offset", type=float, default=0.0, help="time offset added to the estimate's stamps, s")
+    p.add_argument("--rpe", action="store_true", help="also compute the RPE over consecutive associated poses")
+    p.add_argument("--json", type=Path, default=None, help="write the statistics to this JSON file")
+    p.add_argument("--plot", type=Path, default=None, metavar="PNG", help="write a top view of reference vs aligned estimate")
+    p.add_argument("--plot-plane", choices=("auto", "xy", "xz", "yz"), default="auto",
+                   help="plot plane, first axis right (default auto: the two largest extents of the reference)")
+    p.set_defaults(func=_run_ate)
+
+
+def _run_ate(args) -> int:
+    from ..eval.ate import STAT_KEYS, ate, rpe, summary
+    from ..io.trajectory import read_trajectory
+
+    if args.format == "euroc":
+        ref, est = read_trajectory(args.ref, "euroc"), read_trajectory(args.est, "tum")
+    else:
+        ref, est = read_trajectory(args.ref, args.format), read_trajectory(args.est, args.format)
+    if args.max_diff < 0:
+        raise TrajectoryError(f"--max-diff {args.max_diff}: expected a non-negative number of seconds")
+    res = ate(ref, est, align=args.align, max_diff=args.max_diff, offset=args.offset)
+    out = summary(res)
+    print(f"APE w.r.t. translation part (m), {args.align} alignment, {res['pairs']} pairs "
+          f"(of {len(ref)} reference / {len(est)} estimated poses), scale {res['scale']:.6g}")
+    for k in STAT_KEYS:
+        print(f"  {k:>7} {res[k]:.6f}")
+    if args.rpe:
+        r = rpe(ref, est, align=args.align, max_diff=args.max_diff, offset=args.offset)
+        out["rpe"] = {"trans": r["trans"], "rot": r["rot"], "pairs": r["pairs"]}
+        print(f"RPE over consecutive poses ({r['pairs']} pairs): translation (m) / rotation (deg)")
+        for k in STAT_KEYS:
+            print(f"  {k:>7} {r['trans'][k]:.6f} / {r['rot'][k]:.6f}")
+    if args.json:
+        _write_json(args.json, out)
+        print(f"wrote {args.json}")
+    if args.plot:
+        from ..eval.plot import plot_trajectories
+
+        p = plot_trajectories(args.plot, res["ref"].positions, res["est_aligned"].positions,
+                              title=f"ATE ({args.align}) RMSE {res['rmse']:.4f} m", plane=args.plot_plane,
+                              labels=("Reference", "Estimate"))
+        print(f"wrote {p}")
+    return 0
+
+
+def _json_safe(x):
+    """NaN/inf -> None so that the file is strict JSON."""
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def _write_json(path: Path, data: dict) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(_json_safe(data), indent=2, allow_nan=False) + "\n")
