@@ -1,0 +1,95 @@
+"""`pseudo-rgbd eval depth`: depth metrics of an exported model against a sequence's sensor depth.
+
+  pseudo-rgbd eval depth --model models/NAME --data PATH [--frames A:B:C] [--max-depth 10] [--min-depth 0.1]
+                         [--no-median] [--crop none|garg|eigen|nyu] [--json FILE]
+Each frame with ground-truth depth is predicted (OnnxModel.predict_depth, at the image size), median-scaled
+per image (unless --no-median) and scored with pseudo_rgbd.eval.depth_metrics; metrics are averaged over
+images.  Output keys: abs_rel, sq_rel, rmse, rmse_log, log10, a1, a2, a3, n_images (+ scale_mean, scale_std,
+n_skipped, model, data, frames, settings).
+"""
+
+from __future__ import annotations
+
+import json as _json
+from pathlib import Path
+
+from tqdm import tqdm
+
+from ..errors import ModelError, SequenceError
+
+CROP_CHOICES = ("none", "garg", "eigen", "nyu")
+
+
+def evaluate_depth_model(model_dir, data_path, frames: str | None = None, max_depth: float = 10.0,
+                         min_depth: float = 0.1, crop: str | None = None, json: str | Path | None = None,
+                         median_scaling: bool = True, num_threads: int = 2, model=None, progress: bool = True) -> dict:
+    """Evaluate the depth of model_dir (or an already loaded ``model`` with predict_depth) on data_path.
+
+    Ground truth = FrameData.depth (metres, 0 invalid); frames without depth are skipped.  Returns the metric dict
+    (see module docstring) and writes it to ``json`` when given.  SequenceError if no frame has ground truth.
+    """
+    from ..eval.depth_metrics import DepthMetricsAccumulator
+    from ..io.sequences import open_sequence
+    from .onnx_model import load_model
+
+    crop = None if crop in (None, "none") else crop
+    if crop not in (None, "garg", "eigen", "nyu"):
+        raise ModelError(f"eval depth --crop '{crop}': expected one of {', '.join(CROP_CHOICES)}")
+    if not (0 <= min_depth < max_depth):
+        raise ModelError(f"eval depth: need 0 <= --min-depth < --max-depth, got {min_depth}, {max_depth}")
+    if model is None:
+        model = load_model(model_dir, num_threads=num_threads)
+    seq = open_sequence(data_path, frames=frames)
+    acc = DepthMetricsAccumulator(min_depth=min_depth, max_depth=max_depth, median_scaling=median_scaling, crop=crop)
+    no_gt = 0
+    it = tqdm(seq, total=len(seq), desc="eval depth", unit="frame", disable=not progress)
+    for fr in it:
+        if fr.depth is None:
+            no_gt += 1
+            continue
+        acc.update(fr.depth, model.predict_depth(fr.image))
+    if acc.n_images == 0:
+        raise SequenceError(f"eval depth: no frame of {data_path} (frames {frames or 'all'}) has valid ground-truth "
+                            f"depth in ({min_depth}, {max_depth}) m")
+    res = acc.result()
+    res["n_skipped"] = int(acc.n_skipped + no_gt)
+    res.update({"model": str(model_dir) if model_dir is not None else None, "data": str(data_path),
+                "frames": frames, "min_depth": min_depth, "max_depth": max_depth, "median_scaling": median_scaling,
+                "crop": crop or "none"})
+    if json:
+        p = Path(json)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(_json.dumps(res, indent=2) + "\n")
+    return res
+
+
+def register_eval_depth(eval_subparsers) -> None:
+    """Add the `depth` sub-command to `pseudo-rgbd eval`."""
+    p = eval_subparsers.add_parser(
+        "depth", help="depth metrics (AbsRel, RMSE, delta<1.25^k) of a model against sensor depth",
+        description="Predict depth for each frame of --data with --model and compare it with the sequence's "
+        "ground-truth depth (Eigen metrics; per-image median scaling unless --no-median).",
+    )
+    p.add_argument("--model", required=True, type=Path, help="model folder (models/NAME)")
+    p.add_argument("--data", required=True, help="sequence with depth (7-Scenes, TUM RGB-D, ...)")
+    p.add_argument("--frames", default=None, metavar="A:B:C", help="frames START:STOP:STEP (default all)")
+    p.add_argument("--max-depth", type=float, default=10.0, help="ignore GT beyond and cap predictions at, m (10)")
+    p.add_argument("--min-depth", type=float, default=0.1, help="ignore GT below and clip predictions at, m (0.1)")
+    p.add_argument("--no-median", action="store_true", help="no per-image median scaling (metric models)")
+    p.add_argument("--crop", choices=CROP_CHOICES, default="none", help="evaluation crop (none)")
+    p.add_argument("--json", type=Path, default=None, help="write the metrics to this JSON file")
+    p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (2)")
+    p.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    res = evaluate_depth_model(args.model, args.data, args.frames, args.max_depth, args.min_depth, args.crop,
+                               args.json, median_scaling=not args.no_median, num_threads=args.threads)
+    print(f"depth metrics over {res['n_images']} images ({'median-scaled' if res['median_scaling'] else 'raw'}, "
+          f"{res['min_depth']}-{res['max_depth']} m, crop {res['crop']})")
+    keys = ("abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "a1", "a2", "a3")
+    print("  " + " ".join(f"{k:>9}" for k in keys))
+    print("  " + " ".join(f"{res[k]:9.4f}" for k in keys))
+    if args.json:
+        print(f"wrote {args.json}")
+    return 0

@@ -1,0 +1,253 @@
+"""Export trained DepthNet/PoseNet to a model folder: depth.onnx, pose.onnx, model.json.
+
+Graphs (opset 17, dynamic batch, fixed H x W = the model input size):
+  depth.onnx  input  "image" float32 (B,3,H,W) RGB in [0,1]   (normalisation (x-0.45)/0.225 is inside the graph)
+              output "depth" float32 (B,1,H,W) in model units = 1/(a*sigmoid + b), within [min_depth, max_depth]
+  pose.onnx   inputs "tgt", "ref" float32 (B,3,H,W) RGB in [0,1]
+              outputs "pose" (B,6) [tx,ty,tz,rx,ry,rz] (R = Rx@Ry@Rz, radians) and "T" (B,4,4) = T_ref<-tgt,
+              which maps points of the target camera into the reference camera.
+model.json   input_width, input_height, normalisation, min_depth, max_depth, pose_convention, architecture,
+             training {...}, metrics {...}, export {opset, max_abs_diff_depth, max_abs_diff_pose, ...}.
+weights.pt   the torch weights as a training checkpoint (checkpoint.py format + "architecture"), so that a
+             model folder can be fine-tuned (`train --init models/NAME`, `adapt`).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from ..errors import ModelError
+from .geometry import pose_vec2mat
+from .networks import IMAGE_MEAN, IMAGE_STD, DepthNet, PoseNet, normalize_image, sigmoid_to_depth
+
+OPSET = 17
+POSE_CONVENTION = (
+    "pose.onnx(tgt, ref) -> pose [tx,ty,tz,rx,ry,rz] (radians, R = Rx@Ry@Rz) and T 4x4 = T_ref<-tgt: "
+    "X_ref = R X_tgt + t maps points of the target camera into the reference camera. "
+    "OnnxModel.predict_pose(rgb_t, rgb_s) = T_st, so T_w_t = T_w_s @ T_st."
+)
+MODEL_FORMAT = "pseudo-rgbd-model"
+MODEL_FORMAT_VERSION = 1
+
+
+class DepthGraph(nn.Module):
+    """[0,1] RGB -> depth (model units): normalisation and sigmoid_to_depth baked in."""
+
+    def __init__(self, net: DepthNet, min_depth: float, max_depth: float):
+        super().__init__()
+        self.net, self.min_depth, self.max_depth = net, float(min_depth), float(max_depth)
+
+    def forward(self, image):
+        return sigmoid_to_depth(self.net(normalize_image(image)), self.min_depth, self.max_depth)
+
+
+class PoseGraph(nn.Module):
+    """Two [0,1] RGB images -> (pose vector (B,6), T_ref<-tgt (B,4,4))."""
+
+    def __init__(self, net: PoseNet):
+        super().__init__()
+        self.net = net
+
+    def forward(self, tgt, ref):
+        vec = self.net(normalize_image(tgt), normalize_image(ref))
+        return vec, pose_vec2mat(vec)
+
+
+def _fix_output_shapes(path: Path, output_shapes: dict) -> None:
+    """Replace the exporter's (sometimes inconsistent) symbolic output shapes by the known ones; drop value_info."""
+    import onnx
+
+    m = onnx.load(str(path))
+    for o in m.graph.output:
+        if o.name in output_shapes:
+            dims = o.type.tensor_type.shape.dim
+            del dims[:]
+            for d in output_shapes[o.name]:
+                dims.add().__setattr__("dim_param" if isinstance(d, str) else "dim_value", d)
+    del m.graph.value_info[:]
+    onnx.checker.check_model(m)
+    onnx.save(m, str(path))
+
+
+def _onnx_export(module: nn.Module, args: tuple, path: Path, input_names, output_names,
+                 output_shapes: dict | None = None) -> None:
+    """torch.onnx.export with the TorchScript exporter (stable for these convnets), falling back to dynamo.
+
+    (torch 2.13: the dynamo exporter only implements opset >= 18 and fails converting ReflectionPad's Pad
+    down to 17, so the TorchScript exporter, dynamo=False, is used first.)
+    """
+    dyn = {n: {0: "batch"} for n in input_names}
+    errors = []
+    for dynamo in (False, True):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                kw = dict(input_names=list(input_names), output_names=list(output_names), opset_version=OPSET,
+                          dynamo=dynamo)
+                if dynamo:
+                    kw.update(external_data=False, dynamic_shapes=None)
+                else:
+                    kw.update(dynamic_axes=dyn, do_constant_folding=True)
+                torch.onnx.export(module, args, str(path), **kw)
+            if output_shapes:
+                _fix_output_shapes(path, output_shapes)
+            return
+        except Exception as e:  # noqa: BLE001 - try the other exporter, report both
+            errors.append(f"dynamo={dynamo}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}")
+    raise ModelError(f"ONNX export of {path.name} failed ({'; '.join(errors)})")
+
+
+def _ort_session(path: Path):
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 2
+    so.log_severity_level = 3
+    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+
+
+def export_model(depth_net: DepthNet, pose_net: PoseNet | None, cfg_dict: dict | None, out_dir, input_size,
+                 extra_meta: dict | None = None, *, verify: bool = True, tol: float = 1e-4,
+                 write_weights: bool = True) -> dict:
+    """Write depth.onnx, pose.onnx (if pose_net) and model.json into out_dir; returns the model.json dict.
+
+    input_size (w, h): the fixed network input (multiples of 32).  cfg_dict: training config dict (stored under
+    "training"); extra_meta: merged into model.json (e.g. {"metrics": {...}, "training": {"iterations": N}}).
+    With verify, onnxruntime outputs are compared with torch on a random image; a difference above tol raises
+    ModelError.
+    """
+    w, h = int(input_size[0]), int(input_size[1])
+    if w <= 0 or h <= 0 or w % 32 or h % 32:
+        raise ModelError(f"export --size {w}x{h}: expected width and height that are positive multiples of 32")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    depth_net = depth_net.eval().cpu()
+    min_d, max_d = float(depth_net.min_depth), float(depth_net.max_depth)
+
+    g = torch.Generator().manual_seed(0)
+    img = torch.rand(1, 3, h, w, generator=g)
+    img2 = torch.rand(1, 3, h, w, generator=g)
+    dgraph = DepthGraph(depth_net, min_d, max_d).eval()
+    _onnx_export(dgraph, (img,), out / "depth.onnx", ["image"], ["depth"], {"depth": ["batch", 1, h, w]})
+    diffs = {}
+    if verify:
+        with torch.no_grad():
+            ref = dgraph(img).numpy()
+        got = _ort_session(out / "depth.onnx").run(["depth"], {"image": img.numpy()})[0]
+        diffs["max_abs_diff_depth"] = _rel_check(got, ref, tol, "depth.onnx")
+
+    if pose_net is not None:
+        pose_net = pose_net.eval().cpu()
+        pgraph = PoseGraph(pose_net).eval()
+        _onnx_export(pgraph, (img, img2), out / "pose.onnx", ["tgt", "ref"], ["pose", "T"],
+                     {"pose": ["batch", 6], "T": ["batch", 4, 4]})
+        if verify:
+            with torch.no_grad():
+                rv, rT = (t.numpy() for t in pgraph(img, img2))
+            gv, gT = _ort_session(out / "pose.onnx").run(["pose", "T"], {"tgt": img.numpy(), "ref": img2.numpy()})
+            diffs["max_abs_diff_pose"] = max(_rel_check(gv, rv, tol, "pose.onnx"), _rel_check(gT, rT, tol, "pose.onnx"))
+    elif (out / "pose.onnx").exists():
+        (out / "pose.onnx").unlink()
+
+    cfg_dict = dict(cfg_dict or {})
+    meta = {
+        "format": MODEL_FORMAT,
+        "format_version": MODEL_FORMAT_VERSION,
+        "input_width": w,
+        "input_height": h,
+        "input": "RGB float32 NCHW in [0,1]; normalisation is inside the graphs",
+        "normalisation": {"mean": IMAGE_MEAN, "std": IMAGE_STD},
+        "min_depth": min_d,
+        "max_depth": max_d,
+        "depth_output": "depth (model units) = 1/(a*sigmoid + b), a = 1/min_depth - 1/max_depth, b = 1/max_depth",
+        "pose_convention": POSE_CONVENTION,
+        "architecture": {
+            "depth": {"num_layers": depth_net.num_layers, "width": depth_net.width},
+            "pose": None if pose_net is None else {"num_layers": pose_net.num_layers, "width": pose_net.width},
+        },
+        "files": {"depth": "depth.onnx", "pose": None if pose_net is None else "pose.onnx"},
+        "training": {"config": cfg_dict} if cfg_dict else {},
+        "metrics": {},
+        "export": {"opset": OPSET, "torch": torch.__version__, "tolerance": tol,
+                   "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), **diffs},
+    }
+    for k, v in (extra_meta or {}).items():
+        if isinstance(v, dict) and isinstance(meta.get(k), dict):
+            meta[k] = {**meta[k], **v}
+        else:
+            meta[k] = v
+    if write_weights:
+        _write_weights(out / "weights.pt", depth_net, pose_net, cfg_dict, meta)
+        meta["files"]["weights"] = "weights.pt"
+    (out / "model.json").write_text(json.dumps(meta, indent=2, default=_json_default) + "\n")
+    return meta
+
+
+def _write_weights(path: Path, depth_net: DepthNet, pose_net: PoseNet | None, cfg_dict: dict, meta: dict) -> None:
+    """weights.pt: a checkpoint (checkpoint.py format) of the exported nets, for fine-tuning (`adapt`, --init)."""
+    from .checkpoint import save_checkpoint
+
+    cfg = json.loads(json.dumps(cfg_dict, default=_json_default)) if cfg_dict else {}
+    model = dict(cfg.get("model") or {})
+    model.update(num_layers=depth_net.num_layers, width=depth_net.width, min_depth=float(depth_net.min_depth),
+                 max_depth=float(depth_net.max_depth))
+    cfg["model"] = model
+    iters = (meta.get("training") or {}).get("iterations") or 0
+    pose = pose_net if pose_net is not None else PoseNet(depth_net.num_layers if depth_net.num_layers != 50 else 18,
+                                                         depth_net.width)
+    arch = {"depth": dict(meta["architecture"]["depth"]), "pose": {"num_layers": pose.num_layers, "width": pose.width}}
+    save_checkpoint(path, depth_net, pose, cfg, int(iters), meta.get("metrics") or {},
+                    architecture=arch, pose_is_trained=pose_net is not None)
+
+
+def _rel_check(got: np.ndarray, ref: np.ndarray, tol: float, name: str) -> float:
+    """Max abs difference, relative to max(1, |ref|) per element; ModelError if above tol."""
+    d = float(np.max(np.abs(got - ref) / np.maximum(1.0, np.abs(ref))))
+    if not np.isfinite(d) or d > tol:
+        raise ModelError(f"{name}: onnxruntime output differs from torch by {d:.3g} (tolerance {tol})")
+    return d
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, (np.ndarray,)):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    return str(o)
+
+
+def export_checkpoint(ckpt_path, out_dir, input_size=None, *, verify: bool = True) -> dict:
+    """Export a training checkpoint (see checkpoint.py), or a model folder's weights.pt, to a model folder.
+
+    input_size defaults to the training size.  The pose net size comes from ckpt["architecture"] when present.
+    """
+    from .checkpoint import build_networks, load_checkpoint
+
+    if Path(ckpt_path).is_dir():  # a model folder: re-export its weights.pt (e.g. at another --size)
+        ckpt_path = Path(ckpt_path) / "weights.pt"
+    ckpt = load_checkpoint(ckpt_path)
+    depth, pose, p = build_networks(ckpt, source=f"checkpoint {ckpt_path}")
+    size = input_size or (p["input_width"], p["input_height"])
+    cfg = ckpt.get("config", {}) or {}
+    data = cfg.get("data", {}) if isinstance(cfg, dict) else {}
+    extra = {
+        "training": {
+            "iterations": int(ckpt.get("iteration", 0)),
+            "data": {k: data.get(k) for k in ("kind", "path", "frames", "width", "height") if k in data},
+            "checkpoint": str(ckpt_path),
+            "source": "pseudo-rgbd train",
+        },
+        "metrics": dict(ckpt.get("metrics") or {}),
+    }
+    return export_model(depth, pose, cfg, out_dir, size, extra, verify=verify)
