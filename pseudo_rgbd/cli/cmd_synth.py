@@ -1,0 +1,54 @@
+"""`pseudo-rgbd synth`: render a synthetic sequence with exact ground truth to a TUM folder and/or a video."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from ..errors import ConfigError
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--size '{text}': expected WIDTHxHEIGHT, e.g. 320x240") from None
+    if w < 8 or h < 8:
+        raise argparse.ArgumentTypeError(f"--size '{text}': expected at least 8x8")
+    return w, h
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "synth",
+        help="render a synthetic sequence (room / street) with exact depth and poses",
+        description="Render a deterministic synthetic sequence with exact ground truth: 'room' (indoor, handheld "
+                    "closed loop, 30 fps) or 'street' (driving, 1 m/frame at 10 fps). Writes a TUM RGB-D folder "
+                    "(rgb/, depth/, rgb.txt, depth.txt, groundtruth.txt, cam.yaml, masks/ with --moving) and/or "
+                    "video.mp4 + cam.yaml + groundtruth.txt.",
+    )
+    p.add_argument("kind", choices=["room", "street"], help="scene type")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--frames", type=int, default=300, help="number of frames (default 300)")
+    p.add_argument("--size", type=_size, default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of scene and path (default 0)")
+    p.add_argument("--moving", type=int, default=0, help="number of independently moving objects (default 0)")
+    p.add_argument("--format", choices=["tum", "video", "both"], default="both",
+                   help="tum folder, video.mp4, or both in the same folder (default both)")
+    p.add_argument("--fx", type=float, default=None, help="focal length in pixels (default 0.78125 x width)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..synth import generate, write_sequence
+
+    if args.frames < 1:
+        raise ConfigError(f"--frames {args.frames}: expected a positive number of frames")
+    if args.moving < 0:
+        raise ConfigError(f"--moving {args.moving}: expected >= 0")
+    w, h = args.size
+    t0 = time.time()
+    seq = generate(args.kind, args.frames, width=w, height=h, seed=args.seed, moving_objects=args.moving, fx=args.fx)
+    out = write_sequence(seq, args.out, args.format)
+    print(f"wrote {len(seq)} {args.kind} frames ({w}x{h}, {args.format}) to {out} in {time.time() - t0:.1f} s")
+    return 0
