@@ -101,8 +101,13 @@ def so3_log(R: np.ndarray) -> np.ndarray:
 
 
 def rotation_angle(R: np.ndarray) -> float:
-    """Rotation angle (radians) of a 3x3 rotation matrix, in [0, pi]."""
-    return float(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))
+    """Rotation angle (radians) of a 3x3 rotation matrix, in [0, pi].
+
+    atan2 form: accurate for small angles, where arccos((tr-1)/2) turns a 1e-4 deviation from
+    orthonormality (as in 7-Scenes' poses) into about 1 degree of false rotation.
+    """
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return float(np.arctan2(np.linalg.norm(v) / 2, (np.trace(R) - 1) / 2))
 
 
 def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool) -> tuple[np.ndarray, np.ndarray, float]:
