@@ -1,0 +1,68 @@
+# Default SC-Depth V1 training configuration (generated from pseudo_rgbd/learning/config.py; every key once).
+# Use: pseudo-rgbd train --config configs/train/NAME.yaml [section.key=value ...]; NAME.yaml files list only
+# the keys they change. Quote frame specs ("0:800"): YAML 1.1 reads 1:30 as the number 90.
+data:  # Where the training snippets come from and how frames are prepared.
+  kind: sequence  # sequence (any open_sequence input) | sc_depth_pl (training/<scene>/*.jpg) | synthetic
+  path: ''  # video file, image folder, 7-Scenes/TUM/KITTI folder or sc_depth_pl root; leading $DATA = shared data
+  calib: null  # calibration file (--calib), needed for a plain video/image folder
+  frames: null  # training frames START:STOP:STEP of the sequence (None = all)
+  val_path: null  # validation sequence (None = same as path)
+  val_frames: null  # validation frames of val_path (None = no validation snippets)
+  skip: 1  # frame gap k: snippets are frames [t-k, t, t+k]
+  width: 256  # training image width (pixels); frames are resized to it, K scaled
+  height: 192  # training image height (pixels)
+  static_threshold: 1.0  # drop a snippet if mean |I_t - I_ref| (0..255) of a ref is below this
+  preload: true  # keep resized frames in memory (small sets, fast CPU); false = decode on demand
+  synth_kind: room  # synthetic: scene kind for pseudo_rgbd.synth.generate
+  synth_frames: 120  # synthetic: frames per generated sequence
+  synth_seeds: [1, 2, 3]  # synthetic: training seeds (demo uses 0)
+  synth_val_seed: 100  # synthetic: seed of the validation sequence
+augment:  # Augmentations applied identically to the 3 frames of a snippet; K follows the image.
+  enabled: true  # master switch (validation never augments)
+  scale_max: 1.15  # random up-scale in [1, scale_max] then random crop back to the training size
+  flip_prob: 0.5  # probability of a horizontal flip
+  brightness: 0.1  # colour jitter: brightness factor drawn in [1-b, 1+b]
+  contrast: 0.1  # colour jitter: contrast factor drawn in [1-c, 1+c]
+  saturation: 0.1  # colour jitter: saturation factor drawn in [1-s, 1+s]
+model:  # Depth and pose network sizes and the depth range of the sigmoid output.
+  num_layers: 18  # ResNet depth of both encoders (18 or 34/50 where supported)
+  width: 0.5  # channel width multiplier of the encoders (1.0 = standard ResNet)
+  min_depth: 0.1  # depth of sigmoid = 1 (model units)
+  max_depth: 100.0  # depth of sigmoid = 0 (model units)
+loss:  # SC-Depth V1 loss (thesis eq. 3.1) weights and switches.
+  photo: 1.0  # alpha: photometric loss weight
+  smooth: 0.1  # beta: edge-aware smoothness weight
+  geometry: 0.5  # gamma: geometry consistency weight
+  use_ssim: true  # photometric loss = 0.15 L1 + 0.85 (1-SSIM)/2
+  use_mask: true  # self-discovered mask M_s = 1 - D_diff re-weights the photometric loss
+  use_auto_mask: true  # auto-mask M_a drops pixels the identity warp explains better
+  use_geometry: true  # add L_G to the total (off: reported only)
+  per_pixel_min: false  # per-pixel minimum over the two references (monodepth2 style; not thesis V1)
+  ssim_window: 3  # SSIM patch size (thesis 3x3)
+  l1_weight: 0.15  # lambda of thesis eq. 3.2 (L1 share of the photometric loss)
+  smooth_on: disparity  # smoothness on mean-normalised "disparity" or on "depth" (sc_depth_pl code)
+optim:  # Adam optimiser.
+  lr: 0.0001  # learning rate (thesis: 1e-4)
+  beta1: 0.9  # Adam beta1
+  beta2: 0.999  # Adam beta2
+  weight_decay: 0.0  # L2 weight decay
+  batch_size: 4  # snippets per iteration per process
+  grad_clip: 0.0  # clip the global gradient norm to this (0 = off)
+train:  # Loop length, budgets, logging, checkpointing, reproducibility.
+  out_dir: runs/default  # checkpoints, metrics.jsonl, previews/ go here
+  init: null  # start from these weights: a training checkpoint or a model folder with weights.pt
+  max_iterations: 200000  # stop after this many optimiser iterations
+  max_minutes: 0.0  # stop gracefully after this much training wall time, summed over resumes (0 = off)
+  ckpt_every: 200  # write last.ckpt every N iterations (and always at the end)
+  val_every: 500  # validate every N iterations (and at the end); 0 = only at the end
+  log_every: 20  # append a train record to metrics.jsonl every N iterations
+  preview_every: 500  # write a colourised depth PNG every N iterations (0 = off)
+  seed: 0  # seeds torch/numpy/random, the data order and the augmentations
+  num_threads: 2  # torch.set_num_threads (CPU)
+  num_workers: 0  # DataLoader worker processes (0 = in the main process)
+  device: auto  # auto (cuda if available else cpu) | cpu | cuda | cuda:N
+  max_bad_steps: 20  # this many NaN/Inf losses or gradients in a row stop training with an error
+val:  # Validation on held-out snippets: photometric loss, and depth metrics where GT depth exists.
+  max_snippets: 40  # evenly sub-sample the validation snippets to at most this many
+  min_depth: 0.1  # depth metrics: ignore GT below this (metres)
+  max_depth: 10.0  # depth metrics: ignore GT above this and cap predictions at it (metres)

@@ -1,0 +1,326 @@
+"""Training configuration: one documented default, loaded from YAML plus dotted ``key=value`` overrides.
+
+The config is a tree of dataclasses (``TrainConfig`` with sections data, augment, model, loss, optim,
+train, val). ``load_config(path, overrides)`` starts from the defaults below, applies the YAML file,
+then the overrides (``optim.lr=2e-4 data.frames=0:800``). Values are coerced to the type of the
+default; an unknown key or a value of the wrong type raises ConfigError naming the key.
+The plain-dict form (``to_dict``) is stored inside every checkpoint (``ckpt["config"]``).
+
+YAML note: quote frame specs in YAML files (``frames: "0:800"``), since YAML 1.1 reads ``1:30``
+as the sexagesimal integer 90. Overrides on the command line are not affected (strings stay strings).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from ..errors import ConfigError
+
+
+@dataclass
+class DataConfig:
+    """Where the training snippets come from and how frames are prepared."""
+
+    kind: str = "sequence"  # sequence (any open_sequence input) | sc_depth_pl (training/<scene>/*.jpg) | synthetic
+    path: str = ""  # video file, image folder, 7-Scenes/TUM/KITTI folder or sc_depth_pl root; leading $DATA = shared data
+    calib: str | None = None  # calibration file (--calib), needed for a plain video/image folder
+    frames: str | None = None  # training frames START:STOP:STEP of the sequence (None = all)
+    val_path: str | None = None  # validation sequence (None = same as path)
+    val_frames: str | None = None  # validation frames of val_path (None = no validation snippets)
+    skip: int = 1  # frame gap k: snippets are frames [t-k, t, t+k]
+    width: int = 256  # training image width (pixels); frames are resized to it, K scaled
+    height: int = 192  # training image height (pixels)
+    static_threshold: float = 1.0  # drop a snippet if mean |I_t - I_ref| (0..255) of a ref is below this
+    preload: bool = True  # keep resized frames in memory (small sets, fast CPU); false = decode on demand
+    synth_kind: str = "room"  # synthetic: scene kind for pseudo_rgbd.synth.generate
+    synth_frames: int = 120  # synthetic: frames per generated sequence
+    synth_seeds: list = field(default_factory=lambda: [1, 2, 3])  # synthetic: training seeds (demo uses 0)
+    synth_val_seed: int = 100  # synthetic: seed of the validation sequence
+
+
+@dataclass
+class AugmentConfig:
+    """Augmentations applied identically to the 3 frames of a snippet; K follows the image."""
+
+    enabled: bool = True  # master switch (validation never augments)
+    scale_max: float = 1.15  # random up-scale in [1, scale_max] then random crop back to the training size
+    flip_prob: float = 0.5  # probability of a horizontal flip
+    brightness: float = 0.1  # colour jitter: brightness factor drawn in [1-b, 1+b]
+    contrast: float = 0.1  # colour jitter: contrast factor drawn in [1-c, 1+c]
+    saturation: float = 0.1  # colour jitter: saturation factor drawn in [1-s, 1+s]
+
+
+@dataclass
+class ModelConfig:
+    """Depth and pose network sizes and the depth range of the sigmoid output."""
+
+    num_layers: int = 18  # ResNet depth of both encoders (18 or 34/50 where supported)
+    width: float = 0.5  # channel width multiplier of the encoders (1.0 = standard ResNet)
+    min_depth: float = 0.1  # depth of sigmoid = 1 (model units)
+    max_depth: float = 100.0  # depth of sigmoid = 0 (model units)
+
+
+@dataclass
+class LossConfig:
+    """SC-Depth V1 loss (thesis eq. 3.1) weights and switches."""
+
+    photo: float = 1.0  # alpha: photometric loss weight
+    smooth: float = 0.1  # beta: edge-aware smoothness weight
+    geometry: float = 0.5  # gamma: geometry consistency weight
+    use_ssim: bool = True  # photometric loss = 0.15 L1 + 0.85 (1-SSIM)/2
+    use_mask: bool = True  # self-discovered mask M_s = 1 - D_diff re-weights the photometric loss
+    use_auto_mask: bool = True  # auto-mask M_a drops pixels the identity warp explains better
+    use_geometry: bool = True  # add L_G to the total (off: reported only)
+    per_pixel_min: bool = False  # per-pixel minimum over the two references (monodepth2 style; not thesis V1)
+    ssim_window: int = 3  # SSIM patch size (thesis 3x3)
+    l1_weight: float = 0.15  # lambda of thesis eq. 3.2 (L1 share of the photometric loss)
+    smooth_on: str = "disparity"  # smoothness on mean-normalised "disparity" or on "depth" (sc_depth_pl code)
+
+
+@dataclass
+class OptimConfig:
+    """Adam optimiser."""
+
+    lr: float = 1e-4  # learning rate (thesis: 1e-4)
+    beta1: float = 0.9  # Adam beta1
+    beta2: float = 0.999  # Adam beta2
+    weight_decay: float = 0.0  # L2 weight decay
+    batch_size: int = 4  # snippets per iteration per process
+    grad_clip: float = 0.0  # clip the global gradient norm to this (0 = off)
+
+
+@dataclass
+class RunConfig:
+    """Loop length, budgets, logging, checkpointing, reproducibility."""
+
+    out_dir: str = "runs/default"  # checkpoints, metrics.jsonl, previews/ go here
+    init: str | None = None  # start from these weights: a training checkpoint or a model folder with weights.pt
+    max_iterations: int = 200000  # stop after this many optimiser iterations
+    max_minutes: float = 0.0  # stop gracefully after this much training wall time, summed over resumes (0 = off)
+    ckpt_every: int = 200  # write last.ckpt every N iterations (and always at the end)
+    val_every: int = 500  # validate every N iterations (and at the end); 0 = only at the end
+    log_every: int = 20  # append a train record to metrics.jsonl every N iterations
+    preview_every: int = 500  # write a colourised depth PNG every N iterations (0 = off)
+    seed: int = 0  # seeds torch/numpy/random, the data order and the augmentations
+    num_threads: int = 2  # torch.set_num_threads (CPU)
+    num_workers: int = 0  # DataLoader worker processes (0 = in the main process)
+    device: str = "auto"  # auto (cuda if available else cpu) | cpu | cuda | cuda:N
+    max_bad_steps: int = 20  # this many NaN/Inf losses or gradients in a row stop training with an error
+
+
+@dataclass
+class ValConfig:
+    """Validation on held-out snippets: photometric loss, and depth metrics where GT depth exists."""
+
+    max_snippets: int = 40  # evenly sub-sample the validation snippets to at most this many
+    min_depth: float = 0.1  # depth metrics: ignore GT below this (metres)
+    max_depth: float = 10.0  # depth metrics: ignore GT above this and cap predictions at it (metres)
+
+
+@dataclass
+class TrainConfig:
+    """The whole training configuration (see configs/train/default.yaml for the commented defaults)."""
+
+    data: DataConfig = field(default_factory=DataConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    train: RunConfig = field(default_factory=RunConfig)
+    val: ValConfig = field(default_factory=ValConfig)
+
+    def to_dict(self) -> dict:
+        """Plain nested dict (YAML/checkpoint friendly)."""
+        return dataclasses.asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict, source: str = "config") -> "TrainConfig":
+        """Defaults updated by the nested dict ``d``; unknown keys raise ConfigError."""
+        cfg = TrainConfig()
+        _update(cfg, d or {}, prefix="", source=source)
+        return cfg
+
+    def with_overrides(self, overrides: typing.Iterable[str]) -> "TrainConfig":
+        """A copy with dotted ``key=value`` overrides applied."""
+        cfg = TrainConfig.from_dict(self.to_dict())
+        for ov in overrides:
+            if "=" not in ov:
+                raise ConfigError(f"override '{ov}': expected key=value, e.g. optim.lr=2e-4")
+            key, raw = ov.split("=", 1)
+            _set_dotted(cfg, key.strip(), raw, source="command line")
+        return cfg
+
+    def dump_yaml(self, path: str | Path, header: str = "") -> None:
+        """Write the config as commented YAML (loadable by load_config)."""
+        Path(path).write_text(commented_yaml(self, header))
+
+
+def load_config(path: str | Path | None = None, overrides: typing.Iterable[str] = ()) -> TrainConfig:
+    """Defaults <- YAML file ``path`` (if given) <- dotted ``key=value`` overrides."""
+    d = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"config file {p}: not found")
+        try:
+            d = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError as e:
+            raise ConfigError(f"config file {p}: invalid YAML ({str(e).splitlines()[0]})") from None
+        if not isinstance(d, dict):
+            raise ConfigError(f"config file {p}: expected a mapping of sections (data, model, ...)")
+    cfg = TrainConfig.from_dict(d, source=str(path))
+    return cfg.with_overrides(overrides)
+
+
+def field_comments() -> dict[str, str]:
+    """Dotted key -> the comment written beside its field in this file (the config's documentation)."""
+    import inspect
+    import re
+
+    out = {}
+    for sec in dataclasses.fields(TrainConfig):
+        cls = type(getattr(TrainConfig(), sec.name))
+        src = inspect.getsource(cls)
+        for f in dataclasses.fields(cls):
+            m = re.search(rf"^\s+{f.name}:[^\n]*?#\s*(.*)$", src, re.M)
+            out[f"{sec.name}.{f.name}"] = m.group(1).strip() if m else ""
+        out[sec.name] = (cls.__doc__ or "").strip().splitlines()[0]
+    return out
+
+
+def commented_yaml(cfg: "TrainConfig | None" = None, header: str = "") -> str:
+    """The config as YAML with every key commented once (the comments of this file)."""
+    cfg = cfg or TrainConfig()
+    com = field_comments()
+    lines = [f"# {h}" if h else "#" for h in header.splitlines()] if header else []
+    for sec, vals in cfg.to_dict().items():
+        lines.append(f"{sec}:  # {com[sec]}")
+        for k, v in vals.items():
+            val = yaml.safe_dump(v, default_flow_style=True, width=1000).strip()
+            if val.endswith("\n..."):
+                val = val[:-4].strip()
+            val = val.replace("\n...", "").strip()
+            if isinstance(v, str) and val == v and ":" in v:
+                val = f'"{v}"'
+            lines.append(f"  {k}: {val}  # {com[f'{sec}.{k}']}")
+    return "\n".join(lines) + "\n"
+
+
+def diff_configs(a: TrainConfig, b: TrainConfig) -> list[str]:
+    """Dotted keys whose values differ between two configs."""
+    out = []
+    fa, fb = _flatten(a.to_dict()), _flatten(b.to_dict())
+    for k in fa:
+        if fa[k] != fb.get(k):
+            out.append(k)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, prefix + k + "."))
+        else:
+            out[prefix + k] = v
+    return out
+
+
+def _update(obj, d: dict, prefix: str, source: str) -> None:
+    if not isinstance(d, dict):
+        raise ConfigError(f"{source}: key '{prefix.rstrip('.') or '<root>'}' expected a mapping")
+    names = {f.name: f for f in dataclasses.fields(obj)}
+    for k, v in d.items():
+        key = prefix + str(k)
+        if k not in names:
+            raise ConfigError(f"{source}: unknown key '{key}' (known: {', '.join(names)})")
+        cur = getattr(obj, k)
+        if dataclasses.is_dataclass(cur):
+            _update(cur, v, key + ".", source)
+        else:
+            setattr(obj, k, _coerce(v, names[k], cur, key, source, from_text=False))
+
+
+def _set_dotted(cfg: TrainConfig, key: str, raw: str, source: str) -> None:
+    parts = key.split(".")
+    obj = cfg
+    for i, part in enumerate(parts):
+        names = {f.name: f for f in dataclasses.fields(obj)}
+        sub = ".".join(parts[: i + 1])
+        if part not in names:
+            raise ConfigError(f"{source}: unknown key '{sub}' (known: {', '.join(names)})")
+        cur = getattr(obj, part)
+        if i == len(parts) - 1:
+            if dataclasses.is_dataclass(cur):
+                raise ConfigError(f"{source}: key '{sub}' is a section; set one of its keys, e.g. {sub}.<key>=...")
+            setattr(obj, part, _coerce(raw, names[part], cur, sub, source, from_text=True))
+        else:
+            if not dataclasses.is_dataclass(cur):
+                raise ConfigError(f"{source}: key '{sub}' is not a section")
+            obj = cur
+
+
+def _coerce(value, f: dataclasses.Field, default, key: str, source: str, from_text: bool):
+    """Convert ``value`` to the declared type of field ``f`` (annotation is a string under __future__)."""
+    ann = str(f.type)
+    optional = "None" in ann
+    base = ann.replace("| None", "").replace("None |", "").strip()
+
+    def bad(expected: str):
+        return ConfigError(f"{source}: key '{key}' = {value!r}: expected {expected}")
+
+    if from_text and isinstance(value, str):
+        if optional and value.strip().lower() in ("none", "null", "~", ""):
+            return None
+        if base == "str":
+            return value
+        if base in ("int", "float"):
+            try:
+                return int(value) if base == "int" else float(value)
+            except ValueError:
+                raise bad("an integer" if base == "int" else "a number") from None
+        try:
+            value = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise bad(base) from None
+    if value is None:
+        if optional:
+            return None
+        raise bad(f"a {base} (not null)")
+    if base == "bool":
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, int) and value in (0, 1):
+            return bool(value)
+        raise bad("true or false")
+    if base == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise bad("an integer")
+        return int(value)
+    if base == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad("a number")
+        return float(value)
+    if base == "str":
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and key.endswith("frames"):
+            raise bad("a quoted string START:STOP:STEP (YAML read it as a number; write \"A:B\")")
+        if not isinstance(value, (str, int, float)) or isinstance(value, bool):
+            raise bad("a string")
+        return str(value)
+    if base == "list":
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return [value]
+        if not isinstance(value, (list, tuple)):
+            raise bad("a list, e.g. [1, 2, 3]")
+        return list(value)
+    raise bad(base)  # pragma: no cover - every field type is handled above

@@ -1,0 +1,512 @@
+"""Training data: 3-frame snippets [t-k, t, t+k] with intrinsics that follow every resize/crop/flip.
+
+Sources (``data.kind``):
+  * ``sequence``    any input ``pseudo_rgbd.io.sequences.open_sequence`` reads (video file or image folder plus
+                    ``--calib``, 7-Scenes / TUM / KITTI folders), frames ``data.frames``;
+  * ``sc_depth_pl`` the sc_depth_pl layout: ``ROOT/training/<scene>/*.jpg`` + ``cam.txt`` (3x3 K of the stored
+                    images), scene lists ``train.txt`` / ``val.txt`` (in ROOT/training or ROOT); optional
+                    ``ROOT/validation/color/*.jpg`` + ``ROOT/validation/depth/*.npy`` (metres) or ``*.png`` (mm)
+                    for depth metrics (those images have no intrinsics, so they only feed the depth net);
+  * ``synthetic``   sequences of ``pseudo_rgbd.synth.generate`` with ``data.synth_seeds``.
+
+Every frame is undistorted if its camera has distortion, resized to the training size (``data.width`` x
+``data.height``, K scaled by ``Camera.scaled``) once, and kept in memory (``data.preload``) as uint8.
+
+Augmentation (training only, the same draw for the 3 frames of a snippet): random up-scale by s in
+[1, scale_max] followed by a random crop back to the training size, horizontal flip, colour jitter
+(brightness, contrast, saturation). The camera is updated with ``Camera.scaled``/``cropped``/``flipped`` so
+that a 3D point projects with the augmented K exactly onto the pixel where the augmented image shows it.
+
+Determinism: the sampler yields ``(snippet index, augmentation seed)`` pairs; the seed is a pure function of
+(config seed, epoch, position), so the augmentations do not depend on worker processes or on resuming.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+from torch.utils.data.distributed import DistributedSampler
+
+from ..camera import Camera
+from ..errors import ConfigError, SequenceError
+from ..io.frame import FrameData, Sequence, parse_frames
+from .config import AugmentConfig, DataConfig, TrainConfig
+
+
+# ----------------------------------------------------------------------------- in-memory / folder sequences
+class ArraySequence(Sequence):
+    """A Sequence over in-memory frames (images (N,H,W,3) uint8 RGB, optional depths (N,H,W) m, poses (N,4,4))."""
+
+    def __init__(self, images, camera: Camera | None, depths=None, poses=None, fps: float = 30.0, path: str = "<array>"):
+        super().__init__()
+        self.images = images
+        self.depths = depths
+        self.poses = poses
+        self.camera = camera
+        self.fps = fps
+        self.path = path
+
+    def _num_frames(self) -> int:
+        return len(self.images)
+
+    def _load(self, i: int) -> FrameData:
+        img = np.asarray(self.images[i])
+        if img.ndim == 2:
+            img = np.repeat(img[..., None], 3, 2)
+        d = None if self.depths is None else np.asarray(self.depths[i], dtype=np.float32)
+        p = None if self.poses is None else np.asarray(self.poses[i], dtype=np.float64)
+        return FrameData(i, i / self.fps, img, d, p)
+
+    def gt_poses(self):
+        if self.poses is None:
+            return None
+        return np.stack([np.asarray(self.poses[i], dtype=np.float64) for i in self.indices])
+
+
+class JpgSceneSequence(Sequence):
+    """One sc_depth_pl training scene: sorted ``*.jpg`` (or ``*.png``) images with a 3x3 ``cam.txt``."""
+
+    def __init__(self, folder: str | Path):
+        super().__init__()
+        self.path = str(folder)
+        folder = Path(folder)
+        self.files = sorted(glob.glob(str(folder / "*.jpg"))) or sorted(glob.glob(str(folder / "*.png")))
+        if not self.files:
+            raise SequenceError(f"sc_depth_pl scene {folder}: no *.jpg images")
+        cam = folder / "cam.txt"
+        if not cam.is_file():
+            raise SequenceError(f"sc_depth_pl scene {folder}: cam.txt (3x3 intrinsics) not found")
+        try:
+            K = np.loadtxt(cam, dtype=np.float64).reshape(3, 3)
+        except ValueError:
+            raise SequenceError(f"sc_depth_pl scene {folder}: cam.txt: expected a 3x3 matrix") from None
+        first = cv2.imread(self.files[0], cv2.IMREAD_COLOR)
+        if first is None:
+            raise SequenceError(f"sc_depth_pl scene {folder}: cannot read {self.files[0]}")
+        self.camera = Camera.from_K(K, first.shape[1], first.shape[0])
+
+    def _num_frames(self) -> int:
+        return len(self.files)
+
+    def _load(self, i: int) -> FrameData:
+        bgr = cv2.imread(self.files[i], cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise SequenceError(f"cannot read image {self.files[i]}")
+        return FrameData(i, float(i), cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+
+
+# ----------------------------------------------------------------------------- frame store
+def resize_image(img: np.ndarray, width: int, height: int) -> np.ndarray:
+    """cv2.resize with INTER_AREA when shrinking, INTER_LINEAR when enlarging (pixel-centre mapping)."""
+    if img.shape[1] == width and img.shape[0] == height:
+        return img
+    shrink = width < img.shape[1] and height < img.shape[0]
+    return cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
+
+@dataclass
+class FrameStore:
+    """Frames of one sequence at the training size: images (N,h,w,3) uint8 and the camera of that size.
+
+    ``positions`` maps a source frame index to its row; ``depths`` holds GT depth (metres, original size)
+    for the rows that need it (validation targets), keyed by row. Without preloading, ``images`` is None
+    and ``image(i)`` decodes the source frame on demand (``loader``); ``thumbs`` then holds small grayscale
+    copies for the static-frame filter.
+    """
+
+    images: np.ndarray | None
+    camera: Camera
+    positions: dict
+    depths: dict = field(default_factory=dict)
+    name: str = ""
+    loader: object = None
+    thumbs: dict = field(default_factory=dict)
+
+    def image(self, i: int) -> np.ndarray:
+        """(h,w,3) uint8 training-size image of source frame ``i``."""
+        if self.images is not None:
+            return self.images[self.positions[i]]
+        return self.loader(i)
+
+    def diff_image(self, i: int) -> np.ndarray:
+        """The image the static filter compares (full image if preloaded, else the grayscale thumbnail)."""
+        return self.images[self.positions[i]] if self.images is not None else self.thumbs[i]
+
+
+def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(), desc: str = "",
+                preload: bool = True) -> FrameStore:
+    """Decode the source frames ``indices`` of ``seq`` once, undistort, resize to (width, height).
+
+    preload=False keeps only grayscale half-size thumbnails (for the static filter) and GT depths; the
+    training images are then decoded on demand (use train.num_workers > 0 to decode in parallel).
+    """
+    cam0 = seq.camera
+    if cam0 is None:
+        raise ConfigError(f"data: sequence {getattr(seq, 'path', '?')} has no calibration; set data.calib (--calib)")
+    maps = None
+    if cam0.has_distortion:
+        maps = cam0.undistort_maps()
+        cam0 = cam0.undistorted()
+    indices = sorted(set(int(i) for i in indices))
+    depth_indices = set(int(i) for i in depth_indices)
+    imgs = np.empty((len(indices), height, width, 3), np.uint8) if preload else None
+    depths, thumbs = {}, {}
+    from tqdm import tqdm
+
+    def prepare(fr: FrameData) -> np.ndarray:
+        img = fr.image
+        if img.shape[1] != cam0.width or img.shape[0] != cam0.height:
+            raise SequenceError(f"{seq.path}: frame {fr.index} is {img.shape[1]}x{img.shape[0]} but the calibration "
+                                f"is {cam0.width}x{cam0.height}")
+        if maps is not None:
+            img = cv2.remap(img, maps[0], maps[1], cv2.INTER_LINEAR)
+        return resize_image(img, width, height)
+
+    for row, i in enumerate(tqdm(indices, desc=f"loading {desc or seq.path}", leave=False,
+                                 disable=len(indices) < 50 or not os.isatty(2))):
+        fr = seq._load(i)
+        img = prepare(fr)
+        if preload:
+            imgs[row] = img
+        else:
+            thumbs[i] = cv2.resize(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), (max(1, width // 2), max(1, height // 2)),
+                                   interpolation=cv2.INTER_AREA)[..., None]
+        if i in depth_indices:
+            if fr.depth is not None:
+                d = fr.depth
+                if maps is not None:
+                    d = cv2.remap(d, maps[0], maps[1], cv2.INTER_NEAREST)
+                depths[row] = d.astype(np.float32)
+            if not preload:  # validation targets stay in memory (few)
+                thumbs[("img", i)] = img
+    store = FrameStore(imgs, cam0.scaled(width, height), {i: r for r, i in enumerate(indices)}, depths, str(seq.path),
+                       thumbs=thumbs)
+    if not preload:
+        store.loader = lambda i: prepare(seq._load(i))
+    return store
+
+
+# ----------------------------------------------------------------------------- snippets
+def make_snippets(indices, k: int) -> list[tuple[int, int, int]]:
+    """Snippets (t-k, t, t+k) of source frame indices, all three inside the selected ``indices``."""
+    sel = set(indices)
+    return [(t - k, t, t + k) for t in indices if (t - k) in sel and (t + k) in sel]
+
+
+def mean_abs_diff(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean absolute intensity difference (0..255) of two uint8 images."""
+    return float(np.mean(np.abs(a.astype(np.int16) - b.astype(np.int16))))
+
+
+def filter_static(store: FrameStore, snippets, threshold: float) -> list:
+    """Snippets whose target differs from BOTH references by a mean abs difference >= threshold (0..255)."""
+    if threshold <= 0:
+        return list(snippets)
+    out = []
+    for s in snippets:
+        t = store.diff_image(s[1])
+        if all(mean_abs_diff(t, store.diff_image(r)) >= threshold for r in (s[0], s[2])):
+            out.append(s)
+    return out
+
+
+# ----------------------------------------------------------------------------- augmentation
+def augment_snippet(images: list[np.ndarray], camera: Camera, cfg: AugmentConfig, rng: np.random.Generator):
+    """Apply one random scale-crop, flip and colour jitter to all images of a snippet.
+
+    images: list of (h,w,3) uint8 at the training size of ``camera``. Returns (list of (h,w,3) float32 in
+    [0,1], augmented Camera of the same size, flipped). A flipped snippet shows the mirrored world: a point
+    (X, Y, Z) of the original camera frame appears at the projection of (-X, Y, Z) with the flipped camera.
+    """
+    h, w = images[0].shape[:2]
+    cam = camera
+    out = images
+    if cfg.scale_max > 1.0:
+        s = rng.uniform(1.0, cfg.scale_max)
+        nw, nh = max(w, int(round(w * s))), max(h, int(round(h * s)))
+        x0 = int(rng.integers(0, nw - w + 1))
+        y0 = int(rng.integers(0, nh - h + 1))
+        if (nw, nh) != (w, h):
+            out = [cv2.resize(im, (nw, nh), interpolation=cv2.INTER_LINEAR)[y0:y0 + h, x0:x0 + w] for im in out]
+            cam = cam.scaled(nw, nh).cropped(x0, y0, w, h)
+    flipped = bool(cfg.flip_prob > 0 and rng.uniform() < cfg.flip_prob)
+    if flipped:
+        out = [im[:, ::-1] for im in out]
+        cam = cam.flipped()
+    out = [np.ascontiguousarray(im).astype(np.float32) / 255.0 for im in out]
+    b = rng.uniform(1 - cfg.brightness, 1 + cfg.brightness) if cfg.brightness > 0 else 1.0
+    c = rng.uniform(1 - cfg.contrast, 1 + cfg.contrast) if cfg.contrast > 0 else 1.0
+    sat = rng.uniform(1 - cfg.saturation, 1 + cfg.saturation) if cfg.saturation > 0 else 1.0
+    if (b, c, sat) != (1.0, 1.0, 1.0):
+        mean = float(np.mean([im.mean() for im in out]))  # one contrast centre for the whole snippet
+        res = []
+        for im in out:
+            im = im * b
+            im = (im - mean * b) * c + mean * b
+            gray = im.mean(2, keepdims=True)
+            im = (im - gray) * sat + gray
+            res.append(np.clip(im, 0.0, 1.0))
+        out = res
+    return out, cam, flipped
+
+
+def to_tensor(img01: np.ndarray) -> torch.Tensor:
+    """(h,w,3) float [0,1] -> (3,h,w) float32 tensor."""
+    return torch.from_numpy(np.ascontiguousarray(img01.transpose(2, 0, 1), dtype=np.float32))
+
+
+# ----------------------------------------------------------------------------- datasets
+class SnippetDataset(Dataset):
+    """3-frame snippets over one or more FrameStores.
+
+    Item ``i`` (or ``(i, aug_seed)`` from SnippetSampler) -> dict tgt (3,h,w) and refs (2,3,h,w) in [0,1],
+    K (3,3) float32 of the (augmented) training image, index (int), flipped (bool: mirrored snippet).
+    """
+
+    def __init__(self, stores: list[FrameStore], snippets: list[tuple[int, tuple]], augment: AugmentConfig | None):
+        self.stores = stores
+        self.snippets = snippets  # (store id, (i_prev, i_t, i_next))
+        self.augment = augment if (augment is not None and augment.enabled) else None
+
+    def __len__(self) -> int:
+        return len(self.snippets)
+
+    def __getitem__(self, item):
+        idx, seed = item if isinstance(item, tuple) else (item, idx_seed(0, 0, item))
+        sid, (a, t, b) = self.snippets[idx]
+        st = self.stores[sid]
+        imgs = [st.image(j) for j in (t, a, b)]
+        cam = st.camera
+        flipped = False
+        if self.augment is not None:
+            imgs, cam, flipped = augment_snippet(imgs, cam, self.augment, np.random.default_rng(seed))
+        else:
+            imgs = [im.astype(np.float32) / 255.0 for im in imgs]
+        ts = [to_tensor(im) for im in imgs]
+        return {"tgt": ts[0], "refs": torch.stack(ts[1:]), "K": torch.from_numpy(cam.K.astype(np.float32)),
+                "index": idx, "flipped": flipped}
+
+
+@dataclass
+class DepthItem:
+    """One validation image with ground-truth depth: image at training size (h,w,3) uint8, GT (H,W) metres."""
+
+    image: np.ndarray
+    depth: np.ndarray
+    name: str
+
+
+def idx_seed(seed: int, epoch: int, pos: int) -> int:
+    """Augmentation seed of sample ``pos`` of ``epoch`` (a pure function, so resume reproduces it)."""
+    return int(np.random.SeedSequence([seed, epoch, pos]).generate_state(1)[0])
+
+
+class SnippetSampler(DistributedSampler):
+    """DistributedSampler (shuffled per epoch from ``seed + epoch``) that yields ``(index, aug_seed)`` and can
+    start part-way into an epoch (``set_start``), so a resumed run sees exactly the remaining samples."""
+
+    def __init__(self, dataset, num_replicas: int = 1, rank: int = 0, seed: int = 0, shuffle: bool = True):
+        super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed, drop_last=True)
+        self.start = 0
+
+    def set_start(self, start: int) -> None:
+        """Skip the first ``start`` samples of this rank in the current epoch."""
+        self.start = int(start)
+
+    def __iter__(self):
+        idxs = list(super().__iter__())
+        for pos in range(self.start, len(idxs)):
+            yield (int(idxs[pos]), idx_seed(self.seed, self.epoch, pos * self.num_replicas + self.rank))
+
+    def __len__(self) -> int:
+        return max(0, self.num_samples - self.start)
+
+
+@dataclass
+class TrainData:
+    """Everything the loop needs: the training dataset, validation snippets and depth items."""
+
+    train: SnippetDataset
+    val: SnippetDataset | None
+    depth_items: list
+    camera: Camera  # training-size camera of the first training sequence
+    description: str
+
+
+def evenly(seq: list, n: int) -> list:
+    """At most n elements of seq, evenly spaced (all if n <= 0 or len <= n)."""
+    if n <= 0 or len(seq) <= n:
+        return list(seq)
+    pick = np.linspace(0, len(seq) - 1, n).round().astype(int)
+    return [seq[i] for i in pick]
+
+
+def resolve_path(p: str | None) -> str | None:
+    """Expand a leading ``$DATA`` (or ``${DATA}``) to the shared data folder (pseudo_rgbd.paths.data_dir())."""
+    if not p:
+        return p
+    from ..paths import data_dir
+
+    for tok in ("${DATA}", "$DATA"):
+        if p.startswith(tok):
+            return str(data_dir()) + p[len(tok):]
+    return p
+
+
+def _open(path: str, frames: str | None, calib: str | None) -> Sequence:
+    path, calib = resolve_path(path), resolve_path(calib)
+    try:
+        from ..io.sequences import open_sequence
+    except ImportError as e:  # pragma: no cover - readers missing
+        raise ConfigError(f"data.kind=sequence needs pseudo_rgbd.io.sequences ({e})") from None
+    return open_sequence(path, None, calib)
+
+
+def _sequence_sets(seq: Sequence, train_spec, val_spec, cfg: TrainConfig):
+    """(train FrameStore or None, train snippets, val FrameStore or None, val snippets) of one sequence."""
+    d, k = cfg.data, cfg.data.skip
+    n = seq._num_frames()
+    tr_idx = list(parse_frames(train_spec, n)) if train_spec is not False else []
+    va_idx = list(parse_frames(val_spec, n)) if val_spec else []
+    tr_sn = make_snippets(range(tr_idx[0], tr_idx[-1] + 1), k) if tr_idx else []
+    tr_sn = [s for s in tr_sn if s[1] in set(tr_idx)]  # targets follow STEP; refs stay k apart in the source
+    # validation snippets: targets from the val spec, refs k apart, all inside the val frame range
+    va_sn = []
+    if va_idx:
+        lo, hi = min(va_idx), max(va_idx)
+        va_sn = [s for s in make_snippets(range(lo, hi + 1), k) if s[1] in set(va_idx)]
+        va_sn = evenly(va_sn, cfg.val.max_snippets)
+    tr_store = va_store = None
+    if tr_sn:
+        need = {j for s in tr_sn for j in s}
+        tr_store = load_frames(seq, need, d.width, d.height, desc="train frames", preload=d.preload)
+    if va_sn:
+        need = {j for s in va_sn for j in s}
+        va_store = load_frames(seq, need, d.width, d.height, depth_indices=[s[1] for s in va_sn], desc="val frames")
+    return tr_store, tr_sn, va_store, va_sn
+
+
+def _depth_items(store: FrameStore | None, snippets) -> list:
+    if store is None:
+        return []
+    out = []
+    for s in snippets:
+        r = store.positions[s[1]]
+        if r in store.depths and np.any(store.depths[r] > 0):
+            img = store.images[r] if store.images is not None else store.thumbs[("img", s[1])]
+            out.append(DepthItem(img, store.depths[r], f"{store.name}:{s[1]}"))
+    return out
+
+
+def build_data(cfg: TrainConfig, rank: int = 0) -> TrainData:
+    """Build the training/validation sets described by ``cfg.data`` (decodes and caches the frames)."""
+    d = cfg.data
+    if d.width % 32 or d.height % 32:
+        raise ConfigError(f"data.width/height = {d.width}x{d.height}: expected multiples of 32")
+    if d.skip < 1:
+        raise ConfigError(f"data.skip = {d.skip}: expected >= 1")
+    stores, snippets, vstores, vsnippets, depth_items = [], [], [], [], []
+
+    def add(tr_store, tr_sn, va_store, va_sn):
+        if tr_store is not None:
+            kept = filter_static(tr_store, tr_sn, d.static_threshold)
+            stores.append(tr_store)
+            snippets.extend((len(stores) - 1, s) for s in kept)
+        if va_store is not None:
+            vstores.append(va_store)
+            vsnippets.extend((len(vstores) - 1, s) for s in va_sn)
+            depth_items.extend(_depth_items(va_store, va_sn))
+
+    if d.kind == "sequence":
+        if not d.path:
+            raise ConfigError("data.path: expected a video file, image folder or dataset folder")
+        seq = _open(d.path, None, d.calib)
+        vpath = d.val_path or d.path
+        if d.val_frames and os.path.abspath(resolve_path(vpath)) != os.path.abspath(resolve_path(d.path)):
+            add(*_sequence_sets(seq, d.frames, None, cfg))
+            add(*_sequence_sets(_open(vpath, None, d.calib), False, d.val_frames, cfg))
+        else:
+            add(*_sequence_sets(seq, d.frames, d.val_frames, cfg))
+    elif d.kind == "sc_depth_pl":
+        _build_sc_depth_pl(cfg, add, depth_items)
+    elif d.kind == "synthetic":
+        try:
+            from ..synth import generate
+        except ImportError as e:
+            raise ConfigError(f"data.kind=synthetic needs pseudo_rgbd.synth.generate ({e})") from None
+        for s in list(d.synth_seeds) + [d.synth_val_seed]:
+            seq = _synth_sequence(generate, d, int(s))
+            if s == d.synth_val_seed:
+                n = seq._num_frames()
+                add(*_sequence_sets(seq, False, f"0:{n}", cfg))
+            else:
+                add(*_sequence_sets(seq, None, None, cfg))
+    else:
+        raise ConfigError(f"data.kind = '{d.kind}': expected sequence, sc_depth_pl or synthetic")
+    if not snippets:
+        raise ConfigError(
+            f"data: no training snippets (kind={d.kind}, path={d.path!r}, frames={d.frames!r}, skip={d.skip}, "
+            f"static_threshold={d.static_threshold})")
+    train = SnippetDataset(stores, snippets, cfg.augment)
+    val = SnippetDataset(vstores, vsnippets, None) if vsnippets else None
+    desc = (f"{len(snippets)} train snippets from {len(stores)} sequence(s), {len(vsnippets)} val snippets, "
+            f"{len(depth_items)} val depth images, {d.width}x{d.height}, k={d.skip}")
+    return TrainData(train, val, depth_items, stores[0].camera, desc)
+
+
+def _synth_sequence(generate, d: DataConfig, seed: int) -> Sequence:
+    """Adapt the synth generator's output (a Sequence, or a dict/obj with images/camera) to a Sequence."""
+    out = generate(d.synth_kind, d.synth_frames, d.width, d.height, seed)
+    if isinstance(out, Sequence):
+        return out
+    get = (lambda k: out.get(k)) if isinstance(out, dict) else (lambda k: getattr(out, k, None))
+    images, camera = get("images"), get("camera")
+    if images is None or camera is None:
+        raise ConfigError("pseudo_rgbd.synth.generate: expected a Sequence or images + camera")
+    return ArraySequence(images, camera, get("depths"), get("poses"), path=f"synth:{d.synth_kind}:{seed}")
+
+
+def _read_list(root: Path, name: str) -> list[str] | None:
+    for p in (root / "training" / name, root / name):
+        if p.is_file():
+            return [ln.strip() for ln in p.read_text().splitlines() if ln.strip()]
+    return None
+
+
+def _build_sc_depth_pl(cfg: TrainConfig, add, depth_items: list) -> None:
+    d = cfg.data
+    root = Path(resolve_path(d.path))
+    tdir = root / "training"
+    if not tdir.is_dir():
+        raise ConfigError(f"data.path {root}: expected the sc_depth_pl layout ROOT/training/<scene>/*.jpg")
+    train_scenes = _read_list(root, "train.txt")
+    if train_scenes is None:
+        train_scenes = sorted(p.name for p in tdir.iterdir() if p.is_dir())
+    for sc in train_scenes:
+        add(*_sequence_sets(JpgSceneSequence(tdir / sc), d.frames, None, cfg))
+    for sc in _read_list(root, "val.txt") or []:
+        add(*_sequence_sets(JpgSceneSequence(tdir / sc), False, "0:", cfg))
+    vdir = root / "validation"
+    colors = sorted(glob.glob(str(vdir / "color" / "*.jpg"))) + sorted(glob.glob(str(vdir / "color" / "*.png")))
+    for f in evenly(colors, cfg.val.max_snippets):
+        stem = Path(f).stem
+        dfile = next((p for p in (vdir / "depth" / f"{stem}.npy", vdir / "depth" / f"{stem}.png") if p.is_file()), None)
+        if dfile is None:
+            continue
+        depth = np.load(dfile).astype(np.float32) if dfile.suffix == ".npy" else \
+            cv2.imread(str(dfile), cv2.IMREAD_UNCHANGED).astype(np.float32) / 1000.0
+        rgb = cv2.cvtColor(cv2.imread(f, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        depth_items.append(DepthItem(resize_image(rgb, d.width, d.height), depth, f))
+
+
+def collate(batch: list[dict]) -> dict:
+    """Stack snippet dicts into a batch: tgt (B,3,h,w), refs (B,2,3,h,w), K (B,3,3), index (B,)."""
+    return {"tgt": torch.stack([b["tgt"] for b in batch]), "refs": torch.stack([b["refs"] for b in batch]),
+            "K": torch.stack([b["K"] for b in batch]), "index": torch.tensor([b["index"] for b in batch])}

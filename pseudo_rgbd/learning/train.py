@@ -1,0 +1,508 @@
+"""SC-Depth V1 training loop: self-supervised depth + pose from 3-frame snippets.
+
+One iteration: depth of the 3 frames (one batched DepthNet pass over 3B images), poses tgt->ref_i and
+ref_i->tgt (one batched PoseNet pass over 4B pairs), ``v1_loss`` (thesis eq. 3.1), Adam step.
+
+Robustness:
+  * checkpoints ``OUT/last.ckpt`` every ``train.ckpt_every`` iterations and at the end, written atomically
+    (tmp + rename, so a kill -9 never leaves a corrupt file); the config is stored inside;
+  * resume: if ``OUT/last.ckpt`` exists the run continues from it (weights, Adam state, iteration counter,
+    elapsed training time, skipped-step count); records of ``metrics.jsonl`` past the checkpoint are dropped;
+  * data order: epoch e is the permutation ``DistributedSampler(seed + e)``; iteration i consumes batch
+    ``i mod (batches per epoch)`` of epoch ``i // (batches per epoch)``, and the augmentation of each sample
+    is seeded by (seed, epoch, position). A resumed run therefore sees exactly the samples it would have seen
+    without the interruption (the weights match an uninterrupted run up to floating-point nondeterminism);
+  * ``train.max_minutes``: training wall time summed over resumes; on expiry (or SIGTERM / Ctrl-C) the loop
+    stops gracefully and writes the checkpoint;
+  * NaN/Inf loss or gradient: the optimiser step is skipped and counted (the iteration still consumes its
+    batch); ``train.max_bad_steps`` of them in a row raise PseudoRGBDError, leaving the last good checkpoint;
+  * DDP (torchrun): gradients averaged across ranks, decisions (skip, stop) agreed through all-reduces,
+    rank 0 alone writes files.
+
+Outputs in ``train.out_dir``: last.ckpt, config.yaml, metrics.jsonl (one JSON record per line: type "train"
+or "val"), previews/iter_XXXXXXX.png (RGB | colourised inverse depth).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import random
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch.utils.data import DataLoader
+
+from ..errors import ConfigError, ModelError, PseudoRGBDError
+from . import checkpoint as ckpt_io
+from . import losses as losses_mod
+from .config import TrainConfig, diff_configs
+from .data import SnippetSampler, TrainData, build_data, collate
+from .ddp import DistInfo, all_true, any_true, barrier, broadcast_module, cleanup, init_distributed
+from .networks import DepthNet, PoseNet, normalize_image, sigmoid_to_depth
+
+CKPT_NAME = "last.ckpt"
+METRICS_NAME = "metrics.jsonl"
+
+
+# ----------------------------------------------------------------------------- small helpers
+def seed_everything(seed: int) -> None:
+    """Seed python, numpy and torch RNGs."""
+    random.seed(seed)
+    np.random.seed(seed % (2 ** 32))
+    torch.manual_seed(seed)
+
+
+def select_device(name: str) -> torch.device:
+    """'auto' -> cuda if available else cpu; otherwise torch.device(name) (ConfigError if unavailable)."""
+    if name in ("", "auto", None):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    dev = torch.device(name)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"train.device = '{name}': CUDA is not available on this machine (use cpu or auto)")
+    return dev
+
+
+def build_networks(cfg: TrainConfig) -> tuple[DepthNet, PoseNet]:
+    m = cfg.model
+    return DepthNet(m.num_layers, m.width, m.min_depth, m.max_depth), PoseNet(m.num_layers, m.width)
+
+
+def forward_snippet(depth_net, pose_net, batch: dict, cfg: TrainConfig, device) -> tuple[dict, torch.Tensor]:
+    """SC-Depth V1 loss of a batch of snippets; returns (loss dict, target depth (B,1,h,w))."""
+    tgt = batch["tgt"].to(device, non_blocking=True)
+    refs = batch["refs"].to(device, non_blocking=True)
+    K = batch["K"].to(device, non_blocking=True)
+    B = tgt.shape[0]
+    r0, r1 = refs[:, 0], refs[:, 1]
+    imgs = torch.cat([tgt, r0, r1], 0)
+    norm = normalize_image(imgs)
+    depth = sigmoid_to_depth(depth_net(norm), cfg.model.min_depth, cfg.model.max_depth)
+    d_tgt, d_r0, d_r1 = depth[:B], depth[B:2 * B], depth[2 * B:]
+    n_t, n_0, n_1 = norm[:B], norm[B:2 * B], norm[2 * B:]
+    a = torch.cat([n_t, n_t, n_0, n_1], 0)
+    b = torch.cat([n_0, n_1, n_t, n_t], 0)
+    pv = pose_net(a, b)  # T_b<-a
+    poses = [pv[:B], pv[B:2 * B]]
+    poses_inv = [pv[2 * B:3 * B], pv[3 * B:]]
+    loss = losses_mod.v1_loss(tgt, [r0, r1], d_tgt, [d_r0, d_r1], poses, poses_inv, K, dataclasses.asdict(cfg.loss))
+    return loss, d_tgt
+
+
+def colorize_depth(depth: np.ndarray) -> np.ndarray:
+    """(h,w) depth -> (h,w,3) BGR uint8 inverse-depth visualisation (cv2 MAGMA, near = bright)."""
+    disp = 1.0 / np.maximum(depth, 1e-6)
+    lo, hi = np.percentile(disp, 1), np.percentile(disp, 99)
+    u8 = np.clip((disp - lo) / max(hi - lo, 1e-9) * 255.0, 0, 255).astype(np.uint8)
+    return cv2.applyColorMap(u8, cv2.COLORMAP_MAGMA)
+
+
+def write_preview(path: Path, rgb01: np.ndarray, depth: np.ndarray) -> None:
+    """Save RGB | colourised inverse depth side by side as PNG."""
+    bgr = cv2.cvtColor((np.clip(rgb01, 0, 1) * 255).astype(np.uint8), cv2.COLOR_RGB2BGR)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), np.concatenate([bgr, colorize_depth(depth)], 1))
+
+
+def append_jsonl(path: Path, record: dict) -> None:
+    with open(path, "a") as f:
+        f.write(json.dumps(record) + "\n")
+
+
+def truncate_jsonl(path: Path, max_iteration: int) -> None:
+    """Drop records with iteration > max_iteration (written after the checkpoint we resume from)."""
+    if not path.is_file():
+        return
+    keep = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line).get("iteration", 0) <= max_iteration:
+                keep.append(line)
+        except json.JSONDecodeError:
+            continue  # a half-written last line after kill -9
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("".join(k + "\n" for k in keep))
+    os.replace(tmp, path)
+
+
+def load_init_weights(path: str | Path) -> tuple[dict, dict, dict]:
+    """(depth state_dict, pose state_dict, config dict) from a training checkpoint or a model folder.
+
+    A model folder must contain ``weights.pt`` (written by export: the same keys as a checkpoint's
+    depth_net / pose_net / config); a file is read as a training checkpoint.
+    """
+    p = Path(path)
+    if p.is_dir():
+        w = p / "weights.pt"
+        if not w.is_file():
+            raise ModelError(f"--init {p}: model folder has no weights.pt (re-export it, or pass a training checkpoint)")
+        p = w
+    ck = ckpt_io.load_checkpoint(p)
+    return ck["depth_net"], ck["pose_net"], ck.get("config", {})
+
+
+@dataclass
+class TrainResult:
+    """Summary of a finished (or stopped) run."""
+
+    iteration: int
+    stop_reason: str
+    checkpoint: Path | None
+    metrics: dict
+    samples_per_s: float
+    skipped_steps: int
+    elapsed_s: float
+
+
+# ----------------------------------------------------------------------------- trainer
+class Trainer:
+    """Runs ``cfg`` to completion (iterations or time budget), resuming from ``out_dir/last.ckpt``.
+
+    resume: "auto" (resume if out_dir/last.ckpt exists), a checkpoint path, or False (start fresh; an existing
+    last.ckpt is overwritten). init: weights to start from (checkpoint or model folder); default
+    ``cfg.train.init``; ignored when resuming.
+    """
+
+    def __init__(self, cfg: TrainConfig, resume="auto", device: str | None = None, data: TrainData | None = None,
+                 dist_info: DistInfo | None = None, init: str | None = None, show_progress: bool = True):
+        self.cfg = cfg
+        self.out = Path(cfg.train.out_dir)
+        self.resume = resume
+        self.device = select_device(device or cfg.train.device)
+        self.dist = dist_info if dist_info is not None else init_distributed(self.device.type == "cuda")
+        if self.dist.enabled and self.device.type == "cuda":
+            self.device = torch.device("cuda", self.dist.local_rank)
+        self.init = init if init is not None else cfg.train.init
+        self.show_progress = show_progress
+        self._data = data
+        self._stop_signal = False
+
+    # -- setup ------------------------------------------------------------------------------------------------
+    def _resume_path(self) -> Path | None:
+        if self.resume is False or self.resume is None:
+            return None
+        if self.resume != "auto" and self.resume is not True:
+            p = Path(self.resume)
+            if not p.is_file():
+                raise ModelError(f"--resume {p}: checkpoint not found")
+            return p
+        p = self.out / CKPT_NAME
+        return p if p.is_file() else None
+
+    def _install_signal_handlers(self):
+        if threading.current_thread() is not threading.main_thread():
+            return None
+        old = {}
+
+        def handler(signum, frame):
+            self._stop_signal = True
+
+        for s in (signal.SIGTERM, signal.SIGINT):
+            old[s] = signal.signal(s, handler)
+        return old
+
+    def run(self) -> TrainResult:
+        cfg, dist_info, dev = self.cfg, self.dist, self.device
+        torch.set_num_threads(max(1, cfg.train.num_threads))
+        seed_everything(cfg.train.seed)
+        main = dist_info.is_main
+        if main:
+            self.out.mkdir(parents=True, exist_ok=True)
+        data = self._data or build_data(cfg, dist_info.rank)
+        if main and self.show_progress:
+            print(f"[train] {data.description}; device {dev}, world size {dist_info.world_size}", flush=True)
+
+        depth_net, pose_net = build_networks(cfg)
+        params = list(depth_net.parameters()) + list(pose_net.parameters())
+        state = {"iteration": 0, "elapsed_s": 0.0, "skipped_steps": 0, "metrics": {}}
+        rpath = self._resume_path()
+        opt_state = None
+        if rpath is not None:
+            ck = ckpt_io.load_checkpoint(rpath)
+            changed = [k for k in diff_configs(TrainConfig.from_dict(ck["config"]), cfg) if k.startswith("model.")]
+            if changed:
+                raise ConfigError(f"resume {rpath}: model config differs from the checkpoint ({', '.join(changed)})")
+            depth_net.load_state_dict(ck["depth_net"])
+            pose_net.load_state_dict(ck["pose_net"])
+            opt_state = ck.get("optimizer")
+            ts = ck.get("train_state", {})
+            state.update(iteration=int(ck["iteration"]), elapsed_s=float(ts.get("elapsed_s", 0.0)),
+                         skipped_steps=int(ts.get("skipped_steps", 0)), metrics=dict(ck.get("metrics") or {}))
+            if main:
+                truncate_jsonl(self.out / METRICS_NAME, state["iteration"])
+                print(f"[train] resumed from {rpath} at iteration {state['iteration']}", flush=True)
+        elif self.init:
+            dsd, psd, _ = load_init_weights(self.init)
+            try:
+                depth_net.load_state_dict(dsd)
+                pose_net.load_state_dict(psd)
+            except RuntimeError as e:
+                raise ModelError(f"--init {self.init}: weights do not match model {cfg.model} ({str(e).splitlines()[0]})") from None
+            if main:
+                print(f"[train] initialised from {self.init}", flush=True)
+        depth_net.to(dev)
+        pose_net.to(dev)
+        opt = torch.optim.Adam(params, lr=cfg.optim.lr, betas=(cfg.optim.beta1, cfg.optim.beta2),
+                               weight_decay=cfg.optim.weight_decay)
+        if opt_state is not None:
+            opt.load_state_dict(opt_state)
+            for g in opt.param_groups:  # the config may change the learning rate on resume
+                g["lr"] = cfg.optim.lr
+        if dist_info.enabled:
+            from torch.nn.parallel import DistributedDataParallel as DDP
+
+            ids = [dev.index] if dev.type == "cuda" else None
+            d_model = DDP(depth_net, device_ids=ids, find_unused_parameters=True)
+            p_model = DDP(pose_net, device_ids=ids)
+        else:
+            d_model, p_model = depth_net, pose_net
+        if main:
+            cfg.dump_yaml(self.out / "config.yaml")
+
+        bs = cfg.optim.batch_size
+        sampler = SnippetSampler(data.train, dist_info.world_size, dist_info.rank, seed=cfg.train.seed)
+        per_epoch = sampler.num_samples // bs
+        if per_epoch < 1:
+            raise ConfigError(f"optim.batch_size = {bs}: larger than the {sampler.num_samples} training snippets per process")
+
+        old_handlers = self._install_signal_handlers()
+        it = state["iteration"]
+        t0 = time.time()
+        elapsed0 = state["elapsed_s"]
+        skipped = state["skipped_steps"]
+        bad_in_row = 0
+        last_val_it = int(state["metrics"].get("iteration", -1))  # metrics stored in a resumed checkpoint
+        stop_reason = "max_iterations"
+        last_ckpt_it = it if rpath is not None else -1
+        rate_t, rate_it = time.time(), it
+        sps = 0.0
+        pbar = None
+        if main and self.show_progress:
+            from tqdm import tqdm
+
+            pbar = tqdm(total=cfg.train.max_iterations, initial=it, desc="train", dynamic_ncols=True,
+                        mininterval=1.0 if os.isatty(2) else 30.0)
+
+        def elapsed() -> float:
+            return elapsed0 + (time.time() - t0)
+
+        def save(metrics):
+            nonlocal last_ckpt_it
+            if main:
+                ckpt_io.save_checkpoint(
+                    self.out / CKPT_NAME, depth_net, pose_net, cfg.to_dict(), it, metrics,
+                    optimizer=opt.state_dict(),
+                    train_state={"elapsed_s": elapsed(), "skipped_steps": skipped, "world_size": dist_info.world_size})
+            last_ckpt_it = it
+
+        try:
+            if cfg.train.max_minutes > 0 and elapsed() >= cfg.train.max_minutes * 60 or it >= cfg.train.max_iterations:
+                stop_reason = "max_minutes" if it < cfg.train.max_iterations else "max_iterations"
+            else:
+                stop_reason = None
+            while stop_reason is None:
+                epoch, pos = divmod(it, per_epoch)
+                sampler.set_epoch(epoch)
+                sampler.set_start(pos * bs)
+                loader = DataLoader(data.train, batch_size=bs, sampler=sampler, collate_fn=collate,
+                                    num_workers=cfg.train.num_workers, drop_last=True,
+                                    pin_memory=dev.type == "cuda", persistent_workers=False)
+                for batch in loader:
+                    d_model.train()
+                    p_model.train()
+                    loss, _ = forward_snippet(d_model, p_model, batch, cfg, dev)
+                    ok = all_true(bool(torch.isfinite(loss["total"]).item()), dist_info, dev)
+                    opt.zero_grad(set_to_none=True)
+                    if ok:
+                        loss["total"].backward()
+                        ok = losses_mod.gradients_finite(depth_net) and losses_mod.gradients_finite(pose_net)
+                        ok = all_true(ok, dist_info, dev)
+                    if ok:
+                        if cfg.optim.grad_clip > 0:
+                            torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip)
+                        opt.step()
+                        bad_in_row = 0
+                    else:
+                        opt.zero_grad(set_to_none=True)
+                        skipped += 1
+                        bad_in_row += 1
+                        if main:
+                            append_jsonl(self.out / METRICS_NAME, {"type": "skip", "iteration": it + 1,
+                                                                   "reason": "non-finite loss or gradient"})
+                        if bad_in_row >= cfg.train.max_bad_steps:
+                            raise PseudoRGBDError(
+                                f"training diverged: {bad_in_row} consecutive non-finite losses/gradients at iteration "
+                                f"{it + 1} (lower optim.lr or set optim.grad_clip); last good checkpoint: "
+                                f"{self.out / CKPT_NAME} (iteration {max(last_ckpt_it, 0)})")
+                    it += 1
+                    if pbar is not None:
+                        pbar.update(1)
+                    if it % max(1, cfg.train.log_every) == 0 or it == 1:
+                        now = time.time()
+                        if now > rate_t and it > rate_it:
+                            sps = (it - rate_it) * bs * dist_info.world_size / (now - rate_t)
+                        rate_t, rate_it = now, it
+                        if main:
+                            rec = {"type": "train", "iteration": it, "epoch": epoch,
+                                   **{k: float(v.detach()) for k, v in loss.items()},
+                                   "lr": opt.param_groups[0]["lr"], "samples_per_s": round(sps, 3),
+                                   "elapsed_s": round(elapsed(), 1), "skipped_steps": skipped}
+                            append_jsonl(self.out / METRICS_NAME, rec)
+                            if pbar is not None:
+                                pbar.set_postfix(loss=f"{rec['total']:.4f}", sps=f"{sps:.2f}", refresh=False)
+                    if cfg.train.preview_every > 0 and it % cfg.train.preview_every == 0:
+                        self._preview(depth_net, data, it)
+                    if cfg.train.val_every > 0 and it % cfg.train.val_every == 0:
+                        state["metrics"] = self._validate(depth_net, pose_net, data, it, elapsed())
+                        last_val_it = it
+                    if cfg.train.ckpt_every > 0 and it % cfg.train.ckpt_every == 0:
+                        save(state["metrics"])
+                    stop = it >= cfg.train.max_iterations
+                    timeup = cfg.train.max_minutes > 0 and elapsed() >= cfg.train.max_minutes * 60
+                    sig = any_true(self._stop_signal, dist_info, dev)
+                    timeup = any_true(timeup, dist_info, dev)
+                    if stop or timeup or sig:
+                        stop_reason = "max_iterations" if stop else ("max_minutes" if timeup else "signal")
+                        break
+            # end of training: sync BN buffers, validate, checkpoint
+            broadcast_module(depth_net, dist_info)
+            broadcast_module(pose_net, dist_info)
+            if it > 0 and last_val_it != it:
+                state["metrics"] = self._validate(depth_net, pose_net, data, it, elapsed())
+            if last_ckpt_it != it:
+                save(state["metrics"])
+            if cfg.train.preview_every > 0:
+                self._preview(depth_net, data, it)
+            if main:
+                append_jsonl(self.out / METRICS_NAME, {"type": "end", "iteration": it, "reason": stop_reason,
+                                                       "elapsed_s": round(elapsed(), 1), "skipped_steps": skipped})
+        finally:
+            if pbar is not None:
+                pbar.close()
+            if old_handlers:
+                for s, h in old_handlers.items():
+                    signal.signal(s, h)
+        barrier(dist_info)
+        return TrainResult(it, stop_reason, self.out / CKPT_NAME if main else None, state["metrics"], sps, skipped,
+                           elapsed())
+
+    # -- validation / previews --------------------------------------------------------------------------------
+    @torch.no_grad()
+    def _predict_depth(self, depth_net, images_u8: np.ndarray) -> np.ndarray:
+        """(N,h,w,3) uint8 -> (N,h,w) depth (model units) with the net in eval mode."""
+        x = torch.from_numpy(images_u8).permute(0, 3, 1, 2).float().div(255.0).to(self.device)
+        sig = depth_net(normalize_image(x))
+        return sigmoid_to_depth(sig, self.cfg.model.min_depth, self.cfg.model.max_depth)[:, 0].cpu().numpy()
+
+    def _validate(self, depth_net, pose_net, data: TrainData, it: int, elapsed_s: float) -> dict:
+        """Photometric val loss and median-scaled depth metrics (rank 0); appended to metrics.jsonl."""
+        if not self.dist.is_main:
+            barrier(self.dist)
+            return {}
+        cfg = self.cfg
+        depth_net.eval()
+        pose_net.eval()
+        rec: dict = {"type": "val", "iteration": it, "elapsed_s": round(elapsed_s, 1)}
+        try:
+            with torch.no_grad():
+                if data.val is not None and len(data.val):
+                    sums, n = {}, 0
+                    loader = DataLoader(data.val, batch_size=cfg.optim.batch_size, shuffle=False, collate_fn=collate)
+                    for batch in loader:
+                        loss, _ = forward_snippet(depth_net, pose_net, batch, cfg, self.device)
+                        b = batch["tgt"].shape[0]
+                        for k, v in loss.items():
+                            sums[k] = sums.get(k, 0.0) + float(v) * b
+                        n += b
+                    rec.update({f"val_{k}": v / n for k, v in sums.items()})
+                if data.depth_items:
+                    rec.update(self._depth_metrics(depth_net, data.depth_items))
+        finally:
+            depth_net.train()
+            pose_net.train()
+        append_jsonl(self.out / METRICS_NAME, rec)
+        if self.show_progress:
+            keys = [k for k in ("val_photo", "val_total", "abs_rel", "a1") if k in rec]
+            print("[val] it %d: %s" % (it, ", ".join(f"{k}={rec[k]:.4f}" for k in keys)), flush=True)
+        barrier(self.dist)
+        return rec
+
+    def _depth_metrics(self, depth_net, items) -> dict:
+        try:
+            from ..eval.depth_metrics import compute_depth_metrics
+        except ImportError:  # eval module not installed in this build: photometric validation only
+            return {}
+        v = self.cfg.val
+        per = []
+        for i in range(0, len(items), 8):
+            chunk = items[i:i + 8]
+            preds = self._predict_depth(depth_net, np.stack([it.image for it in chunk]))
+            for item, pred in zip(chunk, preds):
+                gh, gw = item.depth.shape
+                up = cv2.resize(pred, (gw, gh), interpolation=cv2.INTER_LINEAR)
+                per.append(compute_depth_metrics(item.depth, up, v.min_depth, v.max_depth, median_scaling=True))
+        keys = [k for k in per[0] if isinstance(per[0][k], (int, float)) and not isinstance(per[0][k], bool)]
+        return {k: float(np.mean([p[k] for p in per])) for k in keys} | {"depth_images": len(per)}
+
+    def _preview(self, depth_net, data: TrainData, it: int) -> None:
+        if not self.dist.is_main:
+            return
+        src = data.val if data.val is not None and len(data.val) else data.train
+        if data.depth_items:
+            img = data.depth_items[0].image
+        else:
+            sid, sn = src.snippets[0]
+            st = src.stores[sid]
+            img = st.image(sn[1])
+        depth_net.eval()
+        try:
+            pred = self._predict_depth(depth_net, img[None])[0]
+        finally:
+            depth_net.train()
+        write_preview(self.out / "previews" / f"iter_{it:07d}.png", img.astype(np.float32) / 255.0, pred)
+
+
+def train(cfg: TrainConfig, resume="auto", device: str | None = None, init: str | None = None,
+          show_progress: bool = True) -> TrainResult:
+    """Run a training configuration (single process, or one rank under torchrun)."""
+    t = Trainer(cfg, resume=resume, device=device, init=init, show_progress=show_progress)
+    try:
+        return t.run()
+    finally:
+        cleanup(t.dist)
+
+
+def export_trained(ckpt_path: str | Path, model_dir: str | Path, input_size=None, verify: bool = True) -> dict:
+    """Export a training checkpoint to a model folder and add what fine-tuning/reproduction needs.
+
+    Writes (via learning-core's export_checkpoint) depth.onnx, pose.onnx, model.json, and then
+    ``weights.pt`` (the checkpoint without optimiser state: depth_net, pose_net, config, iteration, metrics —
+    what ``--init`` reads), ``train_config.yaml`` and ``metrics.jsonl`` (copied from the run folder if present).
+    """
+    from .config import TrainConfig
+    from .export import export_checkpoint
+
+    ckpt_path, model_dir = Path(ckpt_path), Path(model_dir)
+    meta = export_checkpoint(ckpt_path, model_dir, input_size, verify=verify)
+    ck = ckpt_io.load_checkpoint(ckpt_path)
+    slim = {k: ck[k] for k in ("depth_net", "pose_net", "config", "iteration", "metrics") if k in ck}
+    tmp = model_dir / "weights.pt.tmp"
+    torch.save(slim, tmp)
+    os.replace(tmp, model_dir / "weights.pt")
+    TrainConfig.from_dict(ck["config"]).dump_yaml(
+        model_dir / "train_config.yaml", header=f"training config of this model ({int(ck['iteration'])} iterations)")
+    log = ckpt_path.parent / METRICS_NAME
+    if log.is_file():
+        import shutil
+
+        shutil.copyfile(log, model_dir / METRICS_NAME)
+    return meta

@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Train, export and evaluate the shipped models one after the other (one training at a time: the CPU is small).
+#   tools/train_shipped_models.sh [NAME ...]      (default: 7scenes kitti synthetic)
+# Each step resumes: rerunning after an interruption (even kill -9) continues from runs/NAME/last.ckpt, and a
+# finished run (time budget spent) only re-exports. Logs: runs/NAME/train.log, runs/NAME/metrics.jsonl.
+# Outputs: models/NAME/{depth.onnx,pose.onnx,model.json,weights.pt,train_config.yaml,metrics.jsonl}
+# and, for 7scenes, models/7scenes/eval_depth_800-1000-5.json (frames 800:1000:5, median scaled, cap 10 m).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PY:-.venv/bin/python}
+export OMP_WAIT_POLICY=PASSIVE  # measured: spinning OpenMP threads are very slow on shared cores
+names=("$@")
+[ ${#names[@]} -eq 0 ] && names=(7scenes kitti synthetic)
+for name in "${names[@]}"; do
+  mkdir -p "runs/$name"
+  # wait for a training of this run started elsewhere (e.g. by hand with nohup) to finish first
+  if [ -f "runs/$name/pid" ] && kill -0 "$(cat "runs/$name/pid")" 2>/dev/null; then
+    echo "[$name] waiting for running training pid $(cat "runs/$name/pid")"
+    while kill -0 "$(cat "runs/$name/pid")" 2>/dev/null; do sleep 30; done
+  fi
+  echo "[$name] train + export -> models/$name ($(date -u +%H:%M:%S))"
+  $PY -m pseudo_rgbd train --config "configs/train/$name.yaml" --export "models/$name" >> "runs/$name/train.log" 2>&1 &
+  echo $! > "runs/$name/pid"
+  wait "$(cat "runs/$name/pid")"
+  if [ "$name" = 7scenes ]; then
+    echo "[$name] eval depth 800:1000:5"
+    $PY -m pseudo_rgbd eval depth --model models/7scenes --data "${PSEUDO_RGBD_DATA:-../shared/data}/7scenes-redkitchen" \
+      --frames 800:1000:5 --max-depth 10 --json models/7scenes/eval_depth_800-1000-5.json --threads 1 \
+      | tee "runs/$name/eval_depth.txt"
+  fi
+  du -sh "models/$name"
+done
+echo "done ($(date -u +%H:%M:%S))"
