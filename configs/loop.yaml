@@ -1,0 +1,44 @@
+# Loop closing, relocalisation and place recognition (pseudo_rgbd/slam/loop/config.py: LoopConfig).
+# Values are the defaults; ORB-SLAM2's value is given where it has one.
+
+# --- place recognition
+loop_closing: true          # detect and close loops at all
+vocabulary: ""              # ORB vocabulary .npz; "" = the shipped models/vocab/orb_k10_L5.npz
+min_keyframes: 10           # no loop detection before the map has this many keyframes (ORB-SLAM2: 10)
+min_gap_after_loop: 10      # keyframes between two loop closures (ORB-SLAM2: 10)
+consistency: 3              # a candidate must be consistent with the candidates of this many previous keyframes (ORB-SLAM2: 3)
+covis_neighbors: 10         # best covisible keyframes whose scores are accumulated per candidate (ORB-SLAM2: 10)
+common_ratio: 0.8           # candidates share more than this x the most shared words (ORB-SLAM2: 0.8)
+retain_ratio: 0.75          # candidate groups kept above this x the best accumulated score (ORB-SLAM2: 0.75)
+
+# --- verification (3D-3D, SE(3), scale fixed)
+matcher: bruteforce         # bruteforce (cv2.BFMatcher + ratio test) or bow (matches within a vocabulary node, SearchByBoW)
+bow_ratio: 0.75             # best / second-best ratio of BoW matching (ORB-SLAM2: 0.75)
+bow_max_dist: 50            # Hamming distance accepted by BoW matching (ORB-SLAM2 TH_LOW: 50)
+bf_ratio: 0.8               # best / second-best ratio of brute-force matching
+bf_max_dist: 80             # Hamming distance accepted by brute-force matching
+min_matches: 20             # matches with depth on both sides needed to try RANSAC (ORB-SLAM2: 20)
+min_ransac_inliers: 20      # RANSAC inliers needed before the guided search (ORB-SLAM2 Sim3Solver: 20)
+guided_radius: 10.0         # window (px) of the guided search by projection (ORB-SLAM2: 10)
+guided_max_dist: 100        # Hamming distance accepted by the guided search (ORB-SLAM2 TH_HIGH: 100)
+min_inliers: 50             # final inliers (distinct keypoint positions) to accept a loop (ORB-SLAM2: 40)
+ransac_iterations: 500      # 3-point hypotheses at most (stops earlier at 99.9 % confidence)
+ransac_th_px: 3.0           # inlier: reprojection error below this in both images (px; ORB-SLAM2 sqrt(9.21))
+ransac_th_depth_rel: 0.1    # inlier: predicted depth within this fraction of the measured depth
+
+# --- correction (pose graph in GTSAM: BetweenFactorPose3 + Huber, Levenberg-Marquardt)
+pg_sigma_rot: 0.02          # rotation sigma of a pose-graph edge (rad)
+pg_sigma_trans: 0.02        # translation sigma of an edge (map units) ...
+pg_sigma_trans_rel: 0.02    # ... plus this fraction of the edge length
+pg_huber_k: 3.0             # Huber threshold on the whitened edge error (sigmas)
+pg_iterations: 20           # Levenberg-Marquardt iterations (ORB-SLAM2 essential graph: 20)
+pg_min_covis: 100           # covisibility edges between keyframes sharing at least this many points (ORB-SLAM2: 100)
+fuse_points: true           # merge the loop's duplicated map points into the old ones
+
+# --- relocalisation (PnP RANSAC against candidate keyframes' map points)
+reloc_max_candidates: 10    # place-recognition candidates tried, best first
+reloc_min_matches: 15       # matches to map points needed to try PnP (ORB-SLAM2: 15)
+reloc_pnp_iterations: 300   # PnP RANSAC iterations (ORB-SLAM2: 300)
+reloc_pnp_reproj_px: 4.0    # PnP RANSAC inlier threshold (px)
+reloc_inlier_px: 3.0        # inlier threshold of the refined pose (px)
+reloc_min_inliers: 50       # inliers (distinct keypoint positions) to accept the pose (ORB-SLAM2: 50)

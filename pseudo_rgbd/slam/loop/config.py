@@ -1,0 +1,131 @@
+"""Loop-closing / relocalisation settings: one flat dataclass, loaded from configs/loop.yaml (every key
+documented there). Defaults come from the parameter dataclasses of the modules, so they live once."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+from ...errors import ConfigError
+from ...paths import CONFIGS_DIR, MODELS_DIR
+from .pose_graph import PoseGraphParams
+from .relocalization import RelocParams
+from .verification import RansacParams, VerifyParams
+
+DEFAULT_VOCABULARY = MODELS_DIR / "vocab" / "orb_k10_L5.npz"
+_V, _R, _G, _L = VerifyParams, RansacParams, PoseGraphParams, RelocParams
+
+
+@dataclass
+class LoopConfig:
+    """Thresholds of place recognition, loop verification / correction and relocalisation."""
+
+    # --- place recognition
+    loop_closing: bool = True
+    vocabulary: str = ""  # .npz vocabulary; "" = the shipped models/vocab/orb_k10_L5.npz
+    min_keyframes: int = 10  # no loop detection before the map has this many keyframes (ORB-SLAM2: 10)
+    min_gap_after_loop: int = 10  # keyframes between two loop closures (ORB-SLAM2: 10)
+    consistency: int = 3  # candidate consistent with groups of this many previous keyframes (ORB-SLAM2: 3)
+    covis_neighbors: int = 10  # best covisibles accumulated per candidate (ORB-SLAM2: 10)
+    common_ratio: float = 0.8  # candidates share > this x the most shared words (ORB-SLAM2: 0.8)
+    retain_ratio: float = 0.75  # groups kept above this x the best accumulated score (ORB-SLAM2: 0.75)
+    # --- verification
+    matcher: str = _V.matcher
+    bow_ratio: float = _V.bow_ratio
+    bow_max_dist: int = _V.bow_max_dist
+    bf_ratio: float = _V.bf_ratio
+    bf_max_dist: int = _V.bf_max_dist
+    min_matches: int = _V.min_matches
+    min_ransac_inliers: int = _V.min_ransac_inliers
+    guided_radius: float = _V.guided_radius
+    guided_max_dist: int = _V.guided_max_dist
+    min_inliers: int = _V.min_inliers
+    ransac_iterations: int = _R.iterations
+    ransac_th_px: float = _R.th_px
+    ransac_th_depth_rel: float = _R.th_depth_rel
+    # --- correction
+    pg_sigma_rot: float = _G.sigma_rot
+    pg_sigma_trans: float = _G.sigma_trans
+    pg_sigma_trans_rel: float = _G.sigma_trans_rel
+    pg_huber_k: float = _G.huber_k
+    pg_iterations: int = _G.max_iterations
+    pg_min_covis: int = _G.min_covis
+    fuse_points: bool = True  # merge the loop's duplicated map points (candidate's points win)
+    # --- relocalisation
+    reloc_max_candidates: int = _L.max_candidates
+    reloc_min_matches: int = _L.min_matches
+    reloc_pnp_iterations: int = _L.pnp_iterations
+    reloc_pnp_reproj_px: float = _L.pnp_reproj_px
+    reloc_inlier_px: float = _L.inlier_px
+    reloc_min_inliers: int = _L.min_inliers
+
+    # ------------------------------------------------------------------------------ module params
+    def verify_params(self) -> VerifyParams:
+        return VerifyParams(
+            matcher=self.matcher, bow_ratio=self.bow_ratio, bow_max_dist=self.bow_max_dist, bf_ratio=self.bf_ratio,
+            bf_max_dist=self.bf_max_dist, min_matches=self.min_matches, min_ransac_inliers=self.min_ransac_inliers,
+            guided_radius=self.guided_radius, guided_max_dist=self.guided_max_dist, min_inliers=self.min_inliers,
+            ransac=RansacParams(iterations=self.ransac_iterations, th_px=self.ransac_th_px,
+                                th_depth_rel=self.ransac_th_depth_rel))
+
+    def graph_params(self) -> PoseGraphParams:
+        return PoseGraphParams(sigma_rot=self.pg_sigma_rot, sigma_trans=self.pg_sigma_trans,
+                               sigma_trans_rel=self.pg_sigma_trans_rel, huber_k=self.pg_huber_k,
+                               max_iterations=self.pg_iterations, min_covis=self.pg_min_covis)
+
+    def reloc_params(self) -> RelocParams:
+        return dataclasses.replace(RelocParams(), max_candidates=self.reloc_max_candidates,
+                                   min_matches=self.reloc_min_matches, pnp_iterations=self.reloc_pnp_iterations,
+                                   pnp_reproj_px=self.reloc_pnp_reproj_px, inlier_px=self.reloc_inlier_px,
+                                   min_inliers=self.reloc_min_inliers)
+
+    def vocabulary_path(self) -> Path:
+        return Path(self.vocabulary) if self.vocabulary else DEFAULT_VOCABULARY
+
+    # ------------------------------------------------------------------------------ files
+    @staticmethod
+    def from_dict(d: dict, source: str = "config") -> "LoopConfig":
+        cfg = LoopConfig()
+        names = {f.name for f in dataclasses.fields(LoopConfig)}
+        for k, v in (d or {}).items():
+            if k not in names:
+                raise ConfigError(f"{source}: unknown key '{k}' (expected one of {', '.join(sorted(names))})")
+            default = getattr(cfg, k)
+            try:
+                if isinstance(default, bool):
+                    if not isinstance(v, bool):
+                        raise ValueError
+                elif isinstance(default, int):
+                    if float(v) != int(v):
+                        raise ValueError
+                    v = int(v)
+                elif isinstance(default, float):
+                    v = float(v)
+                else:
+                    v = str(v)
+            except (TypeError, ValueError):
+                raise ConfigError(f"{source}: key '{k}': expected {type(default).__name__}, got {v!r}") from None
+            setattr(cfg, k, v)
+        if cfg.matcher not in ("bow", "bruteforce"):
+            raise ConfigError(f"{source}: key 'matcher': expected bow or bruteforce, got {cfg.matcher!r}")
+        return cfg
+
+    @staticmethod
+    def from_yaml(path: str | Path) -> "LoopConfig":
+        p = Path(path)
+        if not p.exists():
+            raise ConfigError(f"{p}: loop config not found")
+        try:
+            d = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{p}: invalid YAML ({e.__class__.__name__})") from None
+        if not isinstance(d, dict):
+            raise ConfigError(f"{p}: expected a mapping of key: value")
+        return LoopConfig.from_dict(d, str(p))
+
+
+def default_loop_config_path() -> Path:
+    return CONFIGS_DIR / "loop.yaml"

@@ -1,0 +1,360 @@
+"""Loop closing on the SLAM map (ORB-SLAM2 LoopClosing, RGB-D: SE(3)), and the relocaliser the
+tracker calls when it is lost. These two classes are the only ones here that touch the SLAM ``Map``
+/ ``KeyFrame`` objects (attributes used: kf.id, desc, uv, depth, mp, T_wc, covis, parent, bad,
+segment, camera; map.lock, keyframes, points.{pos, desc, bad, first_kf, obs, visible, found},
+kf_pose, update_connections); the work is done by the array-level modules of this package.
+
+Per keyframe (``insert`` from local mapping, processed in the loop-closing thread):
+BoW transform -> database candidates (not covisible, above the lowest covisible score) ->
+consistency over consecutive keyframes -> 3D-3D verification -> correction: the current keyframe's
+neighbourhood (or its whole map segment, when the loop joins two segments) is moved by the loop
+transform, the essential graph is optimised with the candidate fixed, map points follow their
+reference keyframes, duplicated points are fused. ``epoch`` increases with every correction so
+that a local BA solved on an older snapshot can be discarded.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...geometry.transforms import inv_T
+from .config import LoopConfig
+from .database import ConsistencyChecker, KeyframeDatabase
+from .pose_graph import correct_points, essential_graph_edges, loop_correction, optimize_pose_graph
+from .relocalization import RelocKeyframe, RelocResult, relocalize
+from .verification import KeyframeFeatures, VerifyResult, verify_loop
+from .vocabulary import BowVector, Vocabulary
+
+
+@dataclass
+class LoopEvent:
+    """One closed loop: current / candidate keyframe, measured T_cand_cur, inliers, whether it joined
+    two segments, pose-graph errors, wall time (s)."""
+
+    kf_id: int
+    cand_id: int
+    T_cand_cur: np.ndarray
+    n_inliers: int
+    merged_segments: bool
+    error_before: float
+    error_after: float
+    n_keyframes: int
+    wall_s: float
+
+
+def keyframe_features(kf, points, nodes: np.ndarray | None) -> KeyframeFeatures:
+    """Camera-frame 3D points of a keyframe: its map points where it has good ones (BA-refined),
+    else its keypoint depth. Call under the map lock."""
+    K = kf.camera.K
+    f = KeyframeFeatures.from_depth(kf.desc, kf.uv, kf.depth, K, nodes)
+    mp = kf.mp
+    has = mp >= 0
+    has[has] = ~points.bad[mp[has]]
+    if has.any():
+        Xw = points.pos[mp[has]]
+        T_cw = inv_T(kf.T_wc)
+        f.Xc[has] = Xw @ T_cw[:3, :3].T + T_cw[:3, 3]
+    return f
+
+
+def replace_point(slam_map, p_old: int, p_new: int) -> set[int]:
+    """Fuse map point p_old into p_new: its observations move to p_new (or are dropped where the
+    keyframe already sees p_new); p_old becomes bad. Returns the keyframes touched. Under the lock."""
+    pts = slam_map.points
+    if p_old == p_new or pts.bad[p_new]:
+        return set()
+    touched = set()
+    for k, i in list(pts.obs[p_old].items()):
+        kf = slam_map.keyframes.get(k)
+        if kf is None or kf.mp[i] != p_old:
+            continue
+        touched.add(k)
+        if k in pts.obs[p_new]:
+            kf.mp[i] = -1
+        else:
+            kf.mp[i] = p_new
+            pts.obs[p_new][k] = i
+    pts.obs[p_old] = {}
+    pts.bad[p_old] = True
+    pts.visible[p_new] += pts.visible[p_old]
+    pts.found[p_new] += pts.found[p_old]
+    return touched
+
+
+class LoopCloser:
+    """Keyframe database + loop detection / verification / correction, optionally in its own thread."""
+
+    def __init__(self, vocab: Vocabulary, slam_map, cfg: LoopConfig | None = None, threaded: bool = True,
+                 database: KeyframeDatabase | None = None):
+        self.cfg = cfg or LoopConfig()
+        self.vocab = vocab
+        self.map = slam_map
+        self.db = database or KeyframeDatabase()
+        self.checker = ConsistencyChecker(self.cfg.consistency)
+        self.verify_params = self.cfg.verify_params()
+        self.graph_params = self.cfg.graph_params()
+        self.bows: dict[int, tuple[BowVector, np.ndarray]] = {}
+        self.loop_edges: list[tuple[int, int, np.ndarray]] = []  # (candidate, current, T_cand_cur)
+        self.events: list[LoopEvent] = []
+        self.epoch = 0
+        self.last_loop_kf = -(10**9)
+        self.error: BaseException | None = None
+        self.time_s = 0.0
+        self._q: queue.Queue = queue.Queue()
+        self._busy = False
+        self._stop = threading.Event()
+        self._thread = None
+        if threaded:
+            self._thread = threading.Thread(target=self._loop, name="loop-closing", daemon=True)
+            self._thread.start()
+
+    # ------------------------------------------------------------------------------ interface
+    @property
+    def n_loops(self) -> int:
+        return len(self.events)
+
+    @property
+    def idle(self) -> bool:
+        return not self._busy and self._q.empty()
+
+    def protected_keyframes(self) -> set[int]:
+        """Keyframes carrying loop edges: keyframe culling should keep them (ORB-SLAM2 mbNotErase)."""
+        return {i for i, _, _ in self.loop_edges} | {j for _, j, _ in self.loop_edges}
+
+    def bow_of(self, kf) -> tuple[BowVector, np.ndarray]:
+        """(BoW vector, direct-index node per keypoint) of a keyframe, cached."""
+        r = self.bows.get(kf.id)
+        if r is None:
+            r = self.vocab.transform(kf.desc)
+            self.bows[kf.id] = r
+        return r
+
+    def insert(self, kf) -> None:
+        """Queue a new keyframe (call after local mapping has processed it)."""
+        if self._thread is not None:
+            self._q.put(kf)
+        else:
+            self.process(kf)
+
+    def erase(self, kf_id: int) -> None:
+        """A keyframe was culled: drop it from the database."""
+        with self.db.lock:
+            self.db.erase(kf_id)
+
+    def finish(self, timeout: float = 120.0) -> None:
+        if self._thread is not None:
+            t0 = time.time()
+            while not self.idle and time.time() - t0 < timeout and self._thread.is_alive():
+                time.sleep(0.01)
+            self._stop.set()
+            self._thread.join(timeout=timeout)
+
+    def abort(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=30)
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                kf = self._q.get(timeout=0.02)
+            except queue.Empty:
+                continue
+            self._busy = True
+            try:
+                self.process(kf)
+            except BaseException as e:  # kept for the main thread
+                self.error = e
+            finally:
+                self._busy = False
+
+    # ------------------------------------------------------------------------------ per keyframe
+    def process(self, kf) -> LoopEvent | None:
+        """Detect, verify and correct a loop for keyframe kf; always adds kf to the database."""
+        t0 = time.perf_counter()
+        try:
+            return self._process(kf)
+        finally:
+            self.time_s += time.perf_counter() - t0
+
+    def _process(self, kf) -> LoopEvent | None:
+        cfg = self.cfg
+        bow, nodes = self.bow_of(kf)
+        with self.map.lock:
+            if kf.bad:
+                return None
+            covis = {k.id: dict(k.covis) for k in self.map.keyframes.values() if not k.bad}
+            n_kfs = len(covis)
+        with self.db.lock:
+            skip = (not cfg.loop_closing or n_kfs < cfg.min_keyframes
+                    or kf.id < self.last_loop_kf + cfg.min_gap_after_loop)
+            if skip:
+                self.db.add(kf.id, bow)
+                return None
+            min_score = self.db.min_covisible_score(bow, covis.get(kf.id, {}))
+            cands = self.db.detect_loop_candidates(kf.id, bow, covis, min_score, cfg.covis_neighbors,
+                                                   cfg.common_ratio, cfg.retain_ratio)
+            self.db.add(kf.id, bow)
+        accepted = self.checker.update([c.kf_id for c in cands], covis)
+        if not accepted:
+            return None
+        score = {c.kf_id: c.score for c in cands}
+        for cid in sorted(accepted, key=lambda c: -score.get(c, 0.0)):
+            with self.map.lock:
+                cand = self.map.keyframes.get(cid)
+                if cand is None or cand.bad or kf.bad:
+                    continue
+                fc = keyframe_features(kf, self.map.points, nodes)
+                fk = keyframe_features(cand, self.map.points, self.bow_of(cand)[1])
+                size = (kf.camera.width, kf.camera.height)
+                K = kf.camera.K
+            res = verify_loop(fc, fk, K, size, self.verify_params)
+            if res.ok:
+                ev = self.correct(kf, cand, res)
+                if ev is not None:
+                    self.checker.reset()
+                    return ev
+        return None
+
+    # ------------------------------------------------------------------------------ correction
+    def correct(self, kf, cand, res: VerifyResult) -> LoopEvent | None:
+        """Close the loop kf -> cand with T_cand_cur from verification (ORB-SLAM2 CorrectLoop, SE(3)).
+
+        1. the current keyframe's neighbourhood M (its whole segment when the loop joins two
+           segments) and the points it sees are moved by the loop transform;
+        2. duplicated points are fused (the candidate's points stay);
+        3. the essential graph + the new loop connections (M <-> the keyframes its fused points now
+           link it to) are optimised with the candidate fixed;
+        4. every point follows its reference keyframe from the pose it was consistent with.
+        Returns None when kf or cand was culled meanwhile."""
+        t0 = time.perf_counter()
+        m = self.map
+        pts = m.points
+        with m.lock:
+            if kf.bad or cand.bad:
+                return None
+            all_ids = list(m.keyframes)
+            good = {k: o for k, o in m.keyframes.items() if not o.bad}
+            old = {k: o.T_wc.copy() for k, o in good.items()}
+            T_corr = loop_correction(old[kf.id], old[cand.id], res.T_cand_cur)
+            merged = kf.segment != cand.segment
+            if merged:
+                seg_new = kf.segment
+                M = {k for k, o in good.items() if o.segment == seg_new}
+                for k in M:
+                    good[k].segment = cand.segment
+            else:
+                M = {kf.id} | {k for k in kf.covis if k in good}
+            prev_links = {k: set(good[k].covis) for k in M}
+            # 1. move M and the points it sees (or created); remember which keyframe each point follows
+            pid = pts.good_ids()
+            ref = pts.first_kf[pid].copy()
+            in_M = np.isin(ref, np.fromiter(M, np.int64, len(M)))
+            seen_by = np.full(len(pid), -1, np.int64)
+            pos_of = {int(p): i for i, p in enumerate(pid.tolist())}
+            for k in M:
+                o = good[k]
+                ids = o.mp[o.mp >= 0]
+                rows = [pos_of[p] for p in ids.tolist() if p in pos_of]
+                seen_by[rows] = k
+            move = in_M | (seen_by >= 0)
+            ref[~in_M & move] = seen_by[~in_M & move]
+            P = pts.pos[pid[move]]
+            pts.pos[pid[move]] = P @ T_corr[:3, :3].T + T_corr[:3, 3]
+            init = {k: (T_corr @ T if k in M else T) for k, T in old.items()}
+            for k in M:
+                good[k].T_wc = init[k]
+            # 2. fuse the loop's duplicated points into the candidate's
+            touched = {kf.id, cand.id}
+            if self.cfg.fuse_points:
+                for i, j in zip(res.idx_cur.tolist(), res.idx_cand.tolist()):
+                    pc, pk = int(kf.mp[i]), int(cand.mp[j])
+                    if pk < 0 or pts.bad[pk]:
+                        continue
+                    if pc >= 0 and not pts.bad[pc]:
+                        touched |= replace_point(m, pc, pk)
+                    elif kf.id not in pts.obs[pk]:
+                        kf.mp[i] = pk
+                        pts.obs[pk][kf.id] = i
+                for k in touched:
+                    o = m.keyframes.get(k)
+                    if o is not None and not o.bad:
+                        m.update_connections(o)
+            # 3. pose graph over the (merged) segment
+            seg = cand.segment
+            ids = [k for k, o in good.items() if o.segment == seg and not o.bad]
+            parents = {k: good[k].parent for k in ids}
+            covis = {k: dict(good[k].covis) for k in ids}
+            self.loop_edges.append((cand.id, kf.id, res.T_cand_cur.copy()))
+            loop_conn = []
+            for k in M:
+                for n in set(good[k].covis) - prev_links.get(k, set()) - M:
+                    if n in init:
+                        loop_conn.append((k, n, inv_T(init[k]) @ init[n]))
+            edges = essential_graph_edges({k: old[k] for k in ids}, parents, covis,
+                                          list(self.loop_edges) + loop_conn, self.graph_params.min_covis)
+            pg = optimize_pose_graph({k: init[k] for k in ids}, edges, [cand.id], self.graph_params)
+            # 4. points follow their reference keyframes (culled references through their parents)
+            cons_all = {k: m.kf_pose(k) for k in all_ids}
+            for k in ids:
+                good[k].T_wc = pg.poses[k]
+            new_all = {k: m.kf_pose(k) for k in all_ids}
+            alive = ~pts.bad[pid]
+            pts.pos[pid[alive]] = correct_points(pts.pos[pid[alive]], ref[alive], cons_all, new_all)
+            self.epoch += 1
+            self.last_loop_kf = kf.id
+        ev = LoopEvent(kf.id, cand.id, res.T_cand_cur, res.n_inliers, merged, pg.error_before, pg.error_after,
+                       len(ids), time.perf_counter() - t0)
+        self.events.append(ev)
+        return ev
+
+
+class Relocalizer:
+    """Relocalisation of lost frames against the keyframe database of a LoopCloser (shared)."""
+
+    def __init__(self, closer: LoopCloser, cfg: LoopConfig | None = None):
+        self.closer = closer
+        self.params = (cfg or closer.cfg).reloc_params()
+        self.n_success = 0
+        self.n_tries = 0
+
+    def _kf_data(self, kf_id: int) -> RelocKeyframe | None:
+        m = self.closer.map
+        with m.lock:
+            kf = m.keyframes.get(kf_id)
+            if kf is None or kf.bad:
+                return None
+            pts = m.points
+            Xw = np.full((len(kf.desc), 3), np.nan)
+            has = kf.mp >= 0
+            has[has] = ~pts.bad[kf.mp[has]]
+            Xw[has] = pts.pos[kf.mp[has]]
+            pids = np.where(has, kf.mp, -1)
+            # local map points of the best covisibles for the guided search
+            nb = [m.keyframes[k] for k in kf.best_covisibles(10) if not m.keyframes[k].bad]
+            ids = np.unique(np.concatenate([o.mp for o in nb])) if nb else np.zeros(0, np.int64)
+            ids = ids[ids >= 0]
+            ids = ids[~pts.bad[ids]]
+            ids = ids[~np.isin(ids, kf.mp)]
+            local_X, local_d = pts.pos[ids].copy(), pts.desc[ids].copy()
+        return RelocKeyframe(kf_id, kf.desc, Xw, self.closer.bow_of(kf)[1], local_X, local_d, pids, ids)
+
+    def relocalize(self, desc: np.ndarray, uv: np.ndarray, K: np.ndarray, image_size: tuple[int, int],
+                   refine=None) -> RelocResult | None:
+        """T_wc of a lost frame (RelocResult.T_wc) or None. refine: optional (T_cw, Xw, kp_idx) ->
+        (T_cw, inlier mask) robust pose optimiser (e.g. the tracker's motion-only BA)."""
+        self.n_tries += 1
+        bow, nodes = self.closer.vocab.transform(desc)
+        m = self.closer.map
+        with m.lock:
+            covis = {k.id: dict(k.covis) for k in m.keyframes.values() if not k.bad}
+        r = relocalize(desc, uv, K, image_size, bow, self.closer.db, self._kf_data, covis, nodes, self.params,
+                       refine)
+        if r is not None:
+            self.n_success += 1
+        return r
