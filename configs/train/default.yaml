@@ -1,8 +1,9 @@
-# Default SC-Depth V1 training configuration (generated from pseudo_rgbd/learning/config.py; every key once).
+# Default SC-Depth training configuration (generated from pseudo_rgbd/learning/config.py; every key once).
+# model.version picks v1 | v2 (section v2: Auto-Rectify Network) | v3 (section v3: pseudo-depth losses).
 # Use: pseudo-rgbd train --config configs/train/NAME.yaml [section.key=value ...]; NAME.yaml files list only
 # the keys they change. Quote frame specs ("0:800"): YAML 1.1 reads 1:30 as the number 90.
 data:  # Where the training snippets come from and how frames are prepared.
-  kind: sequence  # sequence (any open_sequence input) | sc_depth_pl (training/<scene>/*.jpg) | synthetic
+  kind: sequence  # sequence (any open_sequence input) | sc_depth_pl (training/<scene>/*.jpg) | synthetic | rectified (pseudo-rgbd rectify output)
   path: ''  # video file, image folder, 7-Scenes/TUM/KITTI folder or sc_depth_pl root; leading $DATA = shared data
   calib: null  # calibration file (--calib), needed for a plain video/image folder
   frames: null  # training frames START:STOP:STEP of the sequence (None = all)
@@ -25,6 +26,7 @@ augment:  # Augmentations applied identically to the 3 frames of a snippet; K fo
   contrast: 0.1  # colour jitter: contrast factor drawn in [1-c, 1+c]
   saturation: 0.1  # colour jitter: saturation factor drawn in [1-s, 1+s]
 model:  # Depth and pose network sizes and the depth range of the sigmoid output.
+  version: v1  # v1 (SC-Depth) | v2 (+ Auto-Rectify Network, section v2) | v3 (+ pseudo-depth losses, section v3)
   num_layers: 18  # ResNet depth of both encoders (18 or 34/50 where supported)
   width: 0.5  # channel width multiplier of the encoders (1.0 = standard ResNet)
   min_depth: 0.1  # depth of sigmoid = 1 (model units)
@@ -66,3 +68,29 @@ val:  # Validation on held-out snippets: photometric loss, and depth metrics whe
   max_snippets: 40  # evenly sub-sample the validation snippets to at most this many
   min_depth: 0.1  # depth metrics: ignore GT below this (metres)
   max_depth: 10.0  # depth metrics: ignore GT above this and cap predictions at it (metres)
+v2:  # ARN network and loss settings (config section ``v2``; thesis §4.5, weights §4.6.1).
+  num_layers: 18  # ResNet depth of the ARN encoder
+  width: 0.5  # ARN encoder width multiplier (1.0 = standard ResNet-18)
+  out_scale: 0.01  # rotation output scale (as the PoseNet's x0.01)
+  input_scale: 0.5  # the image pair is resized by this before the encoder (sc_depth_pl: 0.5)
+  rt_weight: 0.5  # weight of L_RT (thesis 0.5)
+  rc_weight: 0.1  # weight of L_RC (thesis 0.1)
+  rt_margin: 0.05  # L_RT margin delta (sc_depth_pl 0.05 with elementwise; thesis 0.5 with norm)
+  rt_reduction: elementwise  # elementwise (sc_depth_pl) | norm (thesis eq. 4.8, per-pair L1 norms)
+  rc_mode: rot1  # rot1 (thesis: I_b' warped by Rot1, target Rot1) | random (known random rotation)
+  rc_detach_target: true  # treat Rot1 as ground truth (no gradient through the target)
+  rc_min_rot: 0.02  # rot1 mode: L_RC is the constant rc_min_rot while mean|Rot1| <= this (rad)
+  rc_random_deg: 5.0  # random mode: per-axis rotation drawn uniformly in +-this (degrees)
+v3:  # SC-DepthV3 settings (config section ``v3``; thesis §5.3, weights eq. 5.13).
+  teacher: ''  # pseudo-depth source: model.onnx | folder of .npy/16-bit .png | standin (tests/measurements)
+  teacher_output: inverse_depth  # what the teacher outputs: depth | inverse_depth (MiDaS/DPT-like)
+  normal_weight: 0.1  # gamma: normal matching loss L_N (replaces the smoothness loss)
+  rank_weight: 0.1  # delta: confident depth ranking loss L_CDR (DRR)
+  ern_weight: 0.1  # epsilon: edge-aware relative normal loss L_ERN
+  tau: 0.15  # ranking tolerance: pairs with 1/(1+tau) < p*_a/p*_b < 1+tau are ignored
+  dynamic_ratio: 0.2  # lowest fraction of M_s treated as dynamic
+  global_ratio: 0.1  # random global pairs per image, as a fraction of H*W
+  ern_anchors: 1000  # edge anchors per image and edge map (image edges, pseudo-normal edges)
+  ern_min_dist: 3  # edge-guided sampling: min distance (px) of the 4 points from the anchor
+  ern_max_dist: 20  # edge-guided sampling: max distance (px, exclusive)
+  edge_threshold: 0.1  # an edge is a Sobel magnitude >= this fraction of the image's maximum

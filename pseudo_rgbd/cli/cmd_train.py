@@ -9,8 +9,10 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "train",
         help="train SC-Depth depth + pose networks (self-supervised) from a config",
-        description="Train SC-Depth V1 from a YAML config (configs/train/*.yaml) with optional dotted overrides "
-                    "such as optim.lr=2e-4 data.frames=0:800. Writes last.ckpt (atomic, resumable), config.yaml, "
+        description="Train SC-Depth from a YAML config (configs/train/*.yaml) with optional dotted overrides "
+                    "such as optim.lr=2e-4 data.frames=0:800. model.version picks V1, V2 (Auto-Rectify Network, "
+                    "configs/train/7scenes-v2.yaml) or V3 (pseudo-depth losses, configs/train/7scenes-v3.yaml, "
+                    "needs --teacher). Writes last.ckpt (atomic, resumable), config.yaml, "
                     "metrics.jsonl and previews/ into train.out_dir, and resumes from last.ckpt there "
                     "automatically. Multi-GPU / multi-node: launch with torchrun "
                     "(torchrun --nproc_per_node N -m pseudo_rgbd train ...).",
@@ -23,6 +25,11 @@ def register(subparsers) -> None:
     p.add_argument("--fresh", action="store_true", help="ignore an existing OUT/last.ckpt and start from scratch")
     p.add_argument("--init", default=None, help="initial weights: training checkpoint or model folder with weights.pt")
     p.add_argument("--device", default=None, help="auto | cpu | cuda | cuda:N (default: train.device)")
+    p.add_argument("--teacher", default=None, metavar="PATH",
+                   help="V3 pseudo-depth teacher (same as v3.teacher=PATH): an ONNX monocular depth model (e.g. "
+                        "LeReS/MiDaS exported to ONNX; set v3.teacher_output=depth|inverse_depth), a folder of "
+                        "per-frame maps (.npy / 16-bit .png, frame number in the name), or 'standin' (a fake "
+                        "teacher from the sequence's sensor depth: for tests and measurements only)")
     p.add_argument("--export", default=None, metavar="MODEL_DIR",
                    help="after training, export the checkpoint to this model folder (ONNX + model.json + weights.pt)")
     p.add_argument("--print-config", action="store_true", help="print the resolved config as YAML and exit")
@@ -36,10 +43,15 @@ def run(args) -> int:
     overrides = list(args.overrides)
     if args.out:
         overrides.append(f"train.out_dir={args.out}")
+    if args.teacher:
+        overrides.append(f"v3.teacher={args.teacher}")
     cfg = load_config(args.config, overrides)
     if args.print_config:
         sys.stdout.write(commented_yaml(cfg))
         return 0
+    if cfg.model.version == "v3" and cfg.v3.teacher == "standin":
+        print("[train] v3 teacher 'standin': pseudo depth faked from the sensor depth (tests/measurements only; "
+              "bring a real teacher, e.g. LeReS exported to ONNX, with --teacher model.onnx)", file=sys.stderr)
     resume = False if args.fresh else args.resume
     res = train(cfg, resume=resume, device=args.device, init=args.init)
     if res.checkpoint is None:  # not rank 0

@@ -1,7 +1,11 @@
 """Training configuration: one documented default, loaded from YAML plus dotted ``key=value`` overrides.
 
 The config is a tree of dataclasses (``TrainConfig`` with sections data, augment, model, loss, optim,
-train, val). ``load_config(path, overrides)`` starts from the defaults below, applies the YAML file,
+train, val, v2, v3).  ``model.version`` picks the method: v1 (SC-Depth), v2 (SC-DepthV2: the Auto-Rectify
+Network of section ``v2`` = ``v2_arn.ARNConfig`` rectifies the references during training) or v3
+(SC-DepthV3: pseudo-depth losses of section ``v3`` = ``v3_losses.V3Config``; use it with loss.smooth = 0,
+loss.use_auto_mask = true, loss.per_pixel_min = true, as configs/train/7scenes-v3.yaml does).  The v2/v3
+sections are ignored by the other versions. ``load_config(path, overrides)`` starts from the defaults below, applies the YAML file,
 then the overrides (``optim.lr=2e-4 data.frames=0:800``). Values are coerced to the type of the
 default; an unknown key or a value of the wrong type raises ConfigError naming the key.
 The plain-dict form (``to_dict``) is stored inside every checkpoint (``ckpt["config"]``).
@@ -20,13 +24,17 @@ from pathlib import Path
 import yaml
 
 from ..errors import ConfigError
+from .v2_arn import ARNConfig
+from .v3_losses import V3Config
+
+VERSIONS = ("v1", "v2", "v3")
 
 
 @dataclass
 class DataConfig:
     """Where the training snippets come from and how frames are prepared."""
 
-    kind: str = "sequence"  # sequence (any open_sequence input) | sc_depth_pl (training/<scene>/*.jpg) | synthetic
+    kind: str = "sequence"  # sequence (any open_sequence input) | sc_depth_pl (training/<scene>/*.jpg) | synthetic | rectified (pseudo-rgbd rectify output)
     path: str = ""  # video file, image folder, 7-Scenes/TUM/KITTI folder or sc_depth_pl root; leading $DATA = shared data
     calib: str | None = None  # calibration file (--calib), needed for a plain video/image folder
     frames: str | None = None  # training frames START:STOP:STEP of the sequence (None = all)
@@ -59,6 +67,7 @@ class AugmentConfig:
 class ModelConfig:
     """Depth and pose network sizes and the depth range of the sigmoid output."""
 
+    version: str = "v1"  # v1 (SC-Depth) | v2 (+ Auto-Rectify Network, section v2) | v3 (+ pseudo-depth losses, section v3)
     num_layers: int = 18  # ResNet depth of both encoders (18 or 34/50 where supported)
     width: float = 0.5  # channel width multiplier of the encoders (1.0 = standard ResNet)
     min_depth: float = 0.1  # depth of sigmoid = 1 (model units)
@@ -133,6 +142,8 @@ class TrainConfig:
     optim: OptimConfig = field(default_factory=OptimConfig)
     train: RunConfig = field(default_factory=RunConfig)
     val: ValConfig = field(default_factory=ValConfig)
+    v2: ARNConfig = field(default_factory=ARNConfig)
+    v3: V3Config = field(default_factory=V3Config)
 
     def to_dict(self) -> dict:
         """Plain nested dict (YAML/checkpoint friendly)."""
@@ -143,6 +154,7 @@ class TrainConfig:
         """Defaults updated by the nested dict ``d``; unknown keys raise ConfigError."""
         cfg = TrainConfig()
         _update(cfg, d or {}, prefix="", source=source)
+        validate(cfg, source)
         return cfg
 
     def with_overrides(self, overrides: typing.Iterable[str]) -> "TrainConfig":
@@ -153,6 +165,7 @@ class TrainConfig:
                 raise ConfigError(f"override '{ov}': expected key=value, e.g. optim.lr=2e-4")
             key, raw = ov.split("=", 1)
             _set_dotted(cfg, key.strip(), raw, source="command line")
+        validate(cfg, "command line")
         return cfg
 
     def dump_yaml(self, path: str | Path, header: str = "") -> None:
@@ -175,6 +188,23 @@ def load_config(path: str | Path | None = None, overrides: typing.Iterable[str] 
             raise ConfigError(f"config file {p}: expected a mapping of sections (data, model, ...)")
     cfg = TrainConfig.from_dict(d, source=str(path))
     return cfg.with_overrides(overrides)
+
+
+_CHOICES = {
+    "model.version": VERSIONS,
+    "v2.rt_reduction": ("elementwise", "norm"),
+    "v2.rc_mode": ("rot1", "random"),
+    "v3.teacher_output": ("depth", "inverse_depth"),
+}
+
+
+def validate(cfg: TrainConfig, source: str = "config") -> None:
+    """ConfigError naming the key when a choice-valued key (model.version, v2.rc_mode, ...) is not a choice."""
+    for key, choices in _CHOICES.items():
+        sec, name = key.split(".")
+        val = getattr(getattr(cfg, sec), name)
+        if val not in choices:
+            raise ConfigError(f"{source}: key '{key}' = {val!r}: expected one of {', '.join(choices)}")
 
 
 def field_comments() -> dict[str, str]:

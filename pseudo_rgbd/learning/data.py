@@ -7,10 +7,20 @@ Sources (``data.kind``):
                     images), scene lists ``train.txt`` / ``val.txt`` (in ROOT/training or ROOT); optional
                     ``ROOT/validation/color/*.jpg`` + ``ROOT/validation/depth/*.npy`` (metres) or ``*.png`` (mm)
                     for depth metrics (those images have no intrinsics, so they only feed the depth net);
-  * ``synthetic``   sequences of ``pseudo_rgbd.synth.generate`` with ``data.synth_seeds``.
+  * ``synthetic``   sequences of ``pseudo_rgbd.synth.generate`` with ``data.synth_seeds``;
+  * ``rectified``   a weak-rectification folder written by ``pseudo-rgbd rectify`` (``pairs.json``, thesis
+                    §4.4): each rotation-free pair (a, b) with its own K becomes the snippet (b, a, b), i.e.
+                    target a with the single reference b used twice (the loss equals the one-reference loss);
+                    ``data.frames`` selects pairs by position; validation snippets come from ``data.val_path``
+                    (a sequence) and ``data.val_frames`` if both are set.
 
 Every frame is undistorted if its camera has distortion, resized to the training size (``data.width`` x
 ``data.height``, K scaled by ``Camera.scaled``) once, and kept in memory (``data.preload``) as uint8.
+
+SC-DepthV3 (``model.version: v3``): the pseudo depth of every training target is computed once by the
+teacher (``v3.teacher``: teacher.make_teacher) on the source frame, undistorted and resized like the image,
+and kept in memory (``FrameStore.pseudo``); a snippet then carries ``pseudo`` (1,h,w) of its target with the
+same scale-crop and flip as the images (no colour jitter).  Validation snippets carry no pseudo depth.
 
 Augmentation (training only, the same draw for the 3 frames of a snippet): random up-scale by s in
 [1, scale_max] followed by a random crop back to the training size, horizontal flip, colour jitter
@@ -111,6 +121,38 @@ def resize_image(img: np.ndarray, width: int, height: int) -> np.ndarray:
     return cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
 
 
+MAP_MIN_SUPPORT = 0.5  # a resampled depth-like map pixel is valid if >= this share of its taps were valid
+
+
+def _valid_average(value: np.ndarray, support: np.ndarray) -> np.ndarray:
+    """Resampled (map * valid) / resampled valid where the support is large enough, else 0 (invalid)."""
+    ok = support >= MAP_MIN_SUPPORT
+    return np.where(ok, value / np.where(ok, support, 1.0), 0.0).astype(np.float32)
+
+
+def resize_depth_like(m: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Resize a depth-like (h,w) float map (0 = invalid) with the interpolation resize_image uses for the
+    images, averaging valid pixels only (the same pixel-centre mapping, so the map stays aligned)."""
+    m = np.asarray(m, np.float32)
+    if m.shape[1] == width and m.shape[0] == height:
+        return m
+    valid = (np.isfinite(m) & (m > 0)).astype(np.float32)
+    m = np.where(valid > 0, m, 0).astype(np.float32)
+    shrink = width < m.shape[1] and height < m.shape[0]
+    interp = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
+    return _valid_average(cv2.resize(m, (width, height), interpolation=interp),
+                          cv2.resize(valid, (width, height), interpolation=interp))
+
+
+def remap_depth_like(m: np.ndarray, maps) -> np.ndarray:
+    """cv2.remap (undistortion maps) of a depth-like map, averaging valid pixels only."""
+    m = np.asarray(m, np.float32)
+    valid = (np.isfinite(m) & (m > 0)).astype(np.float32)
+    m = np.where(valid > 0, m, 0).astype(np.float32)
+    return _valid_average(cv2.remap(m, maps[0], maps[1], cv2.INTER_LINEAR),
+                          cv2.remap(valid, maps[0], maps[1], cv2.INTER_LINEAR))
+
+
 @dataclass
 class FrameStore:
     """Frames of one sequence at the training size: images (N,h,w,3) uint8 and the camera of that size.
@@ -118,7 +160,8 @@ class FrameStore:
     ``positions`` maps a source frame index to its row; ``depths`` holds GT depth (metres, original size)
     for the rows that need it (validation targets), keyed by row. Without preloading, ``images`` is None
     and ``image(i)`` decodes the source frame on demand (``loader``); ``thumbs`` then holds small grayscale
-    copies for the static-frame filter.
+    copies for the static-frame filter. ``pseudo`` (v3) holds the teacher's depth-like map of the training
+    targets at the training size (h,w) float32, keyed by row (always in memory, computed once).
     """
 
     images: np.ndarray | None
@@ -128,6 +171,7 @@ class FrameStore:
     name: str = ""
     loader: object = None
     thumbs: dict = field(default_factory=dict)
+    pseudo: dict = field(default_factory=dict)
 
     def image(self, i: int) -> np.ndarray:
         """(h,w,3) uint8 training-size image of source frame ``i``."""
@@ -139,13 +183,19 @@ class FrameStore:
         """The image the static filter compares (full image if preloaded, else the grayscale thumbnail)."""
         return self.images[self.positions[i]] if self.images is not None else self.thumbs[i]
 
+    def pseudo_depth(self, i: int) -> np.ndarray | None:
+        """(h,w) float32 teacher map of source frame ``i`` at the training size, or None (not a v3 target)."""
+        return self.pseudo.get(self.positions[i])
+
 
 def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(), desc: str = "",
-                preload: bool = True) -> FrameStore:
+                preload: bool = True, teacher=None, teacher_indices=None) -> FrameStore:
     """Decode the source frames ``indices`` of ``seq`` once, undistort, resize to (width, height).
 
     preload=False keeps only grayscale half-size thumbnails (for the static filter) and GT depths; the
     training images are then decoded on demand (use train.num_workers > 0 to decode in parallel).
+    teacher (v3, a ``teacher.Teacher``): its map of each frame in ``teacher_indices`` (default: all) is
+    computed on the source frame, undistorted and resized like the image and stored in ``pseudo``.
     """
     cam0 = seq.camera
     if cam0 is None:
@@ -156,6 +206,8 @@ def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(
         cam0 = cam0.undistorted()
     indices = sorted(set(int(i) for i in indices))
     depth_indices = set(int(i) for i in depth_indices)
+    teacher_indices = set(indices) if teacher_indices is None else set(int(i) for i in teacher_indices)
+    pseudo = {}
     imgs = np.empty((len(indices), height, width, 3), np.uint8) if preload else None
     depths, thumbs = {}, {}
     from tqdm import tqdm
@@ -186,8 +238,16 @@ def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(
                 depths[row] = d.astype(np.float32)
             if not preload:  # validation targets stay in memory (few)
                 thumbs[("img", i)] = img
+        if teacher is not None and i in teacher_indices:
+            m = np.asarray(teacher(fr), np.float32)
+            if m.shape != fr.image.shape[:2]:
+                raise SequenceError(f"{seq.path}: teacher {teacher.name} map of frame {fr.index} is "
+                                    f"{m.shape[1]}x{m.shape[0]}, expected the image size {img.shape[1]}x{img.shape[0]}")
+            if maps is not None:
+                m = remap_depth_like(m, maps)
+            pseudo[row] = resize_depth_like(m, width, height)
     store = FrameStore(imgs, cam0.scaled(width, height), {i: r for r, i in enumerate(indices)}, depths, str(seq.path),
-                       thumbs=thumbs)
+                       thumbs=thumbs, pseudo=pseudo)
     if not preload:
         store.loader = lambda i: prepare(seq._load(i))
     return store
@@ -225,6 +285,18 @@ def augment_snippet(images: list[np.ndarray], camera: Camera, cfg: AugmentConfig
     [0,1], augmented Camera of the same size, flipped). A flipped snippet shows the mirrored world: a point
     (X, Y, Z) of the original camera frame appears at the projection of (-X, Y, Z) with the flipped camera.
     """
+    out, _, cam, flipped = augment_snippet_maps(images, [], camera, cfg, rng)
+    return out, cam, flipped
+
+
+def augment_snippet_maps(images: list[np.ndarray], maps: list[np.ndarray], camera: Camera, cfg: AugmentConfig,
+                         rng: np.random.Generator):
+    """``augment_snippet`` that also applies the scale-crop and flip (not the colour jitter) to ``maps``.
+
+    maps: (h,w) float32 depth-like maps (0 = invalid, e.g. the v3 pseudo depth) aligned with the images;
+    resampled with the images' interpolation, averaging valid pixels only. The random draws are those of
+    ``augment_snippet`` (maps draw nothing). Returns (images, maps, camera, flipped).
+    """
     h, w = images[0].shape[:2]
     cam = camera
     out = images
@@ -235,11 +307,14 @@ def augment_snippet(images: list[np.ndarray], camera: Camera, cfg: AugmentConfig
         y0 = int(rng.integers(0, nh - h + 1))
         if (nw, nh) != (w, h):
             out = [cv2.resize(im, (nw, nh), interpolation=cv2.INTER_LINEAR)[y0:y0 + h, x0:x0 + w] for im in out]
+            maps = [_resize_map_linear(m, nw, nh)[y0:y0 + h, x0:x0 + w] for m in maps]
             cam = cam.scaled(nw, nh).cropped(x0, y0, w, h)
     flipped = bool(cfg.flip_prob > 0 and rng.uniform() < cfg.flip_prob)
     if flipped:
         out = [im[:, ::-1] for im in out]
+        maps = [m[:, ::-1] for m in maps]
         cam = cam.flipped()
+    maps = [np.ascontiguousarray(m, dtype=np.float32) for m in maps]
     out = [np.ascontiguousarray(im).astype(np.float32) / 255.0 for im in out]
     b = rng.uniform(1 - cfg.brightness, 1 + cfg.brightness) if cfg.brightness > 0 else 1.0
     c = rng.uniform(1 - cfg.contrast, 1 + cfg.contrast) if cfg.contrast > 0 else 1.0
@@ -254,7 +329,15 @@ def augment_snippet(images: list[np.ndarray], camera: Camera, cfg: AugmentConfig
             im = (im - gray) * sat + gray
             res.append(np.clip(im, 0.0, 1.0))
         out = res
-    return out, cam, flipped
+    return out, maps, cam, flipped
+
+
+def _resize_map_linear(m: np.ndarray, width: int, height: int) -> np.ndarray:
+    """INTER_LINEAR resize of a depth-like map over its valid pixels (as the augmentation resizes images)."""
+    valid = (m > 0).astype(np.float32)
+    return _valid_average(cv2.resize(np.where(valid > 0, m, 0).astype(np.float32), (width, height),
+                                     interpolation=cv2.INTER_LINEAR),
+                          cv2.resize(valid, (width, height), interpolation=cv2.INTER_LINEAR))
 
 
 def to_tensor(img01: np.ndarray) -> torch.Tensor:
@@ -267,7 +350,8 @@ class SnippetDataset(Dataset):
     """3-frame snippets over one or more FrameStores.
 
     Item ``i`` (or ``(i, aug_seed)`` from SnippetSampler) -> dict tgt (3,h,w) and refs (2,3,h,w) in [0,1],
-    K (3,3) float32 of the (augmented) training image, index (int), flipped (bool: mirrored snippet).
+    K (3,3) float32 of the (augmented) training image, index (int), flipped (bool: mirrored snippet), and
+    pseudo (1,h,w) float32 (the target's teacher map, same augmentation) when the store has one (v3).
     """
 
     def __init__(self, stores: list[FrameStore], snippets: list[tuple[int, tuple]], augment: AugmentConfig | None):
@@ -283,15 +367,26 @@ class SnippetDataset(Dataset):
         sid, (a, t, b) = self.snippets[idx]
         st = self.stores[sid]
         imgs = [st.image(j) for j in (t, a, b)]
+        pseudo = st.pseudo_depth(t) if st.pseudo else None
+        maps = [] if pseudo is None else [pseudo]
         cam = st.camera
         flipped = False
         if self.augment is not None:
-            imgs, cam, flipped = augment_snippet(imgs, cam, self.augment, np.random.default_rng(seed))
+            imgs, maps, cam, flipped = augment_snippet_maps(imgs, maps, cam, self.augment, np.random.default_rng(seed))
         else:
             imgs = [im.astype(np.float32) / 255.0 for im in imgs]
         ts = [to_tensor(im) for im in imgs]
-        return {"tgt": ts[0], "refs": torch.stack(ts[1:]), "K": torch.from_numpy(cam.K.astype(np.float32)),
+        item = {"tgt": ts[0], "refs": torch.stack(ts[1:]), "K": torch.from_numpy(cam.K.astype(np.float32)),
                 "index": idx, "flipped": flipped}
+        if maps:
+            item["pseudo"] = torch.from_numpy(np.ascontiguousarray(maps[0], dtype=np.float32))[None]
+        return item
+
+    @property
+    def has_pseudo(self) -> bool:
+        """True when every store holds the teacher map of each of its snippet targets (v3 training data)."""
+        return bool(self.snippets) and all(
+            self.stores[sid].positions[sn[1]] in self.stores[sid].pseudo for sid, sn in self.snippets)
 
 
 @dataclass
@@ -369,8 +464,10 @@ def _open(path: str, frames: str | None, calib: str | None) -> Sequence:
     return open_sequence(path, None, calib)
 
 
-def _sequence_sets(seq: Sequence, train_spec, val_spec, cfg: TrainConfig):
-    """(train FrameStore or None, train snippets, val FrameStore or None, val snippets) of one sequence."""
+def _sequence_sets(seq: Sequence, train_spec, val_spec, cfg: TrainConfig, teacher=None):
+    """(train FrameStore or None, train snippets, val FrameStore or None, val snippets) of one sequence.
+
+    teacher (v3): the pseudo depth of every training target is computed into the train store."""
     d, k = cfg.data, cfg.data.skip
     n = seq._num_frames()
     tr_idx = list(parse_frames(train_spec, n)) if train_spec is not False else []
@@ -386,7 +483,8 @@ def _sequence_sets(seq: Sequence, train_spec, val_spec, cfg: TrainConfig):
     tr_store = va_store = None
     if tr_sn:
         need = {j for s in tr_sn for j in s}
-        tr_store = load_frames(seq, need, d.width, d.height, desc="train frames", preload=d.preload)
+        tr_store = load_frames(seq, need, d.width, d.height, desc="train frames", preload=d.preload,
+                               teacher=teacher, teacher_indices={s[1] for s in tr_sn} if teacher else None)
     if va_sn:
         need = {j for s in va_sn for j in s}
         va_store = load_frames(seq, need, d.width, d.height, depth_indices=[s[1] for s in va_sn], desc="val frames")
@@ -413,6 +511,7 @@ def build_data(cfg: TrainConfig, rank: int = 0) -> TrainData:
     if d.skip < 1:
         raise ConfigError(f"data.skip = {d.skip}: expected >= 1")
     stores, snippets, vstores, vsnippets, depth_items = [], [], [], [], []
+    teacher_for = TeacherFactory(cfg) if cfg.model.version == "v3" else (lambda scene=None: None)
 
     def add(tr_store, tr_sn, va_store, va_sn):
         if tr_store is not None:
@@ -430,12 +529,14 @@ def build_data(cfg: TrainConfig, rank: int = 0) -> TrainData:
         seq = _open(d.path, None, d.calib)
         vpath = d.val_path or d.path
         if d.val_frames and os.path.abspath(resolve_path(vpath)) != os.path.abspath(resolve_path(d.path)):
-            add(*_sequence_sets(seq, d.frames, None, cfg))
+            add(*_sequence_sets(seq, d.frames, None, cfg, teacher_for()))
             add(*_sequence_sets(_open(vpath, None, d.calib), False, d.val_frames, cfg))
         else:
-            add(*_sequence_sets(seq, d.frames, d.val_frames, cfg))
+            add(*_sequence_sets(seq, d.frames, d.val_frames, cfg, teacher_for()))
     elif d.kind == "sc_depth_pl":
-        _build_sc_depth_pl(cfg, add, depth_items)
+        _build_sc_depth_pl(cfg, add, depth_items, teacher_for)
+    elif d.kind == "rectified":
+        _build_rectified(cfg, add)
     elif d.kind == "synthetic":
         try:
             from ..synth import generate
@@ -447,9 +548,9 @@ def build_data(cfg: TrainConfig, rank: int = 0) -> TrainData:
                 n = seq._num_frames()
                 add(*_sequence_sets(seq, False, f"0:{n}", cfg))
             else:
-                add(*_sequence_sets(seq, None, None, cfg))
+                add(*_sequence_sets(seq, None, None, cfg, teacher_for()))
     else:
-        raise ConfigError(f"data.kind = '{d.kind}': expected sequence, sc_depth_pl or synthetic")
+        raise ConfigError(f"data.kind = '{d.kind}': expected sequence, sc_depth_pl, synthetic or rectified")
     if not snippets:
         raise ConfigError(
             f"data: no training snippets (kind={d.kind}, path={d.path!r}, frames={d.frames!r}, skip={d.skip}, "
@@ -458,7 +559,74 @@ def build_data(cfg: TrainConfig, rank: int = 0) -> TrainData:
     val = SnippetDataset(vstores, vsnippets, None) if vsnippets else None
     desc = (f"{len(snippets)} train snippets from {len(stores)} sequence(s), {len(vsnippets)} val snippets, "
             f"{len(depth_items)} val depth images, {d.width}x{d.height}, k={d.skip}")
+    if cfg.model.version == "v3":
+        desc += f", pseudo depth from {teacher_for.description}"
     return TrainData(train, val, depth_items, stores[0].camera, desc)
+
+
+class TeacherFactory:
+    """The v3 teacher of each training sequence, built once from ``v3.teacher`` (teacher.make_teacher).
+
+    ``standin`` -> StandInTeacher(seed = train.seed) (needs sensor depth; tests/measurements only);
+    a folder -> FolderTeacher (for data.kind sc_depth_pl, FOLDER/<scene> when that subfolder exists);
+    a file -> OnnxTeacher (one session for all sequences, train.num_threads threads).
+    """
+
+    def __init__(self, cfg: TrainConfig):
+        self.spec = resolve_path(cfg.v3.teacher) or ""
+        if not self.spec:
+            raise ConfigError("model.version = v3: key 'v3.teacher' is empty; set it (train --teacher PATH) to a depth "
+                              "model .onnx, a folder of per-frame maps (.npy / 16-bit .png), or standin (tests only)")
+        self.output = cfg.v3.teacher_output
+        self.seed = cfg.train.seed
+        self.threads = max(1, cfg.train.num_threads)
+        self._cache = {}
+
+    def __call__(self, scene: str | None = None):
+        from .teacher import make_teacher
+
+        p = Path(self.spec)
+        key = None
+        if self.spec != "standin" and p.is_dir() and scene and (p / scene).is_dir():
+            key = scene
+        if key not in self._cache:
+            if self.spec == "standin":
+                t = make_teacher(self.spec, seed=self.seed)
+            elif p.is_dir():
+                t = make_teacher(str(p / key) if key else self.spec, self.output)
+            else:
+                t = make_teacher(self.spec, self.output, threads=self.threads)
+            self._cache[key] = t
+        return self._cache[key]
+
+    @property
+    def description(self) -> str:
+        names = sorted({t.name for t in self._cache.values()})
+        return ", ".join(names) or self.spec
+
+
+def _build_rectified(cfg: TrainConfig, add) -> None:
+    """Snippets (b, a, b) of the weakly rectified pairs of ``data.path`` (one FrameStore per pair, own K)."""
+    from .v2_rectify import load_rectified_pair, read_pairs
+
+    d = cfg.data
+    if cfg.model.version == "v3":
+        raise ConfigError("data.kind = rectified: model.version v3 is not supported (no pseudo depth for pairs)")
+    folder = Path(resolve_path(d.path) or "")
+    pairs = read_pairs(folder)
+    if d.frames:
+        pairs = [pairs[i] for i in parse_frames(d.frames, len(pairs))]
+    from tqdm import tqdm
+
+    for rec in tqdm(pairs, desc=f"loading {folder}", leave=False, disable=len(pairs) < 50 or not os.isatty(2)):
+        img_a, img_b, K = load_rectified_pair(folder, rec)
+        cam = Camera.from_K(K, img_a.shape[1], img_a.shape[0])
+        imgs = np.stack([resize_image(im, d.width, d.height) for im in (img_a, img_b)])
+        store = FrameStore(imgs, cam.scaled(d.width, d.height), {0: 0, 1: 1},
+                           name=f"{folder}:pair{rec.pair_id}({rec.index_a},{rec.index_b})")
+        add(store, [(1, 0, 1)], None, None)
+    if d.val_path and d.val_frames:
+        add(*_sequence_sets(_open(d.val_path, None, d.calib), False, d.val_frames, cfg))
 
 
 def _synth_sequence(generate, d: DataConfig, seed: int) -> Sequence:
@@ -480,7 +648,7 @@ def _read_list(root: Path, name: str) -> list[str] | None:
     return None
 
 
-def _build_sc_depth_pl(cfg: TrainConfig, add, depth_items: list) -> None:
+def _build_sc_depth_pl(cfg: TrainConfig, add, depth_items: list, teacher_for=None) -> None:
     d = cfg.data
     root = Path(resolve_path(d.path))
     tdir = root / "training"
@@ -490,7 +658,7 @@ def _build_sc_depth_pl(cfg: TrainConfig, add, depth_items: list) -> None:
     if train_scenes is None:
         train_scenes = sorted(p.name for p in tdir.iterdir() if p.is_dir())
     for sc in train_scenes:
-        add(*_sequence_sets(JpgSceneSequence(tdir / sc), d.frames, None, cfg))
+        add(*_sequence_sets(JpgSceneSequence(tdir / sc), d.frames, None, cfg, teacher_for(sc) if teacher_for else None))
     for sc in _read_list(root, "val.txt") or []:
         add(*_sequence_sets(JpgSceneSequence(tdir / sc), False, "0:", cfg))
     vdir = root / "validation"
@@ -507,6 +675,10 @@ def _build_sc_depth_pl(cfg: TrainConfig, add, depth_items: list) -> None:
 
 
 def collate(batch: list[dict]) -> dict:
-    """Stack snippet dicts into a batch: tgt (B,3,h,w), refs (B,2,3,h,w), K (B,3,3), index (B,)."""
-    return {"tgt": torch.stack([b["tgt"] for b in batch]), "refs": torch.stack([b["refs"] for b in batch]),
-            "K": torch.stack([b["K"] for b in batch]), "index": torch.tensor([b["index"] for b in batch])}
+    """Stack snippet dicts into a batch: tgt (B,3,h,w), refs (B,2,3,h,w), K (B,3,3), index (B,), and pseudo
+    (B,1,h,w) when every snippet has one (v3)."""
+    out = {"tgt": torch.stack([b["tgt"] for b in batch]), "refs": torch.stack([b["refs"] for b in batch]),
+           "K": torch.stack([b["K"] for b in batch]), "index": torch.tensor([b["index"] for b in batch])}
+    if batch and all("pseudo" in b for b in batch):
+        out["pseudo"] = torch.stack([b["pseudo"] for b in batch])
+    return out

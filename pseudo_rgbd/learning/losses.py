@@ -35,6 +35,7 @@ import torch.nn.functional as F
 from .geometry import inverse_warp
 
 EPS = 1e-7
+REF_VALID_TOL = 1e-3  # a warped ref_valid mask below 1 - this touched an invalid (e.g. black border) pixel
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -144,9 +145,23 @@ def smooth_loss(depth: torch.Tensor, img: torch.Tensor, on: str = "disparity") -
     return (gdx * torch.exp(-gix)).mean() + (gdy * torch.exp(-giy)).mean()
 
 
-def pair_maps(tgt_img, ref_img, tgt_depth, ref_depth, pose, K, cfg: LossWeights):
-    """Per-pixel maps of one direction a=tgt -> b=ref: (photo (M_s-weighted), colour L1, D_diff, valid mask)."""
-    warped, valid, projected, computed = inverse_warp(ref_img, tgt_depth, ref_depth, pose, K)
+def pair_maps(tgt_img, ref_img, tgt_depth, ref_depth, pose, K, cfg: LossWeights, ref_valid=None, tgt_valid=None):
+    """Per-pixel maps of one direction a=tgt -> b=ref: (photo (M_s-weighted), colour L1, D_diff, valid mask).
+
+    Optional (B,1,H,W) {0,1} masks of image content (e.g. the border of an ARN-rectified image, v2):
+    ref_valid is warped into a with the same projection (a pixel counts only if all its bilinear taps are
+    valid), tgt_valid multiplies the mask directly.  None = no extra mask (the plain V1 computation).
+    """
+    if ref_valid is None:
+        warped, valid, projected, computed = inverse_warp(ref_img, tgt_depth, ref_depth, pose, K)
+    else:
+        c = ref_img.shape[1]
+        both, valid, projected, computed = inverse_warp(torch.cat([ref_img, ref_valid.to(ref_img.dtype)], 1),
+                                                        tgt_depth, ref_depth, pose, K)
+        warped = both[:, :c]
+        valid = valid * (both[:, c:] >= 1 - REF_VALID_TOL).to(valid.dtype)
+    if tgt_valid is not None:
+        valid = valid * tgt_valid.to(valid.dtype)
     ddiff = depth_inconsistency(computed, projected)
     valid = valid * (projected > EPS).to(valid.dtype)  # D_b' from zero padding is not a depth
     if cfg.use_auto_mask:
@@ -158,21 +173,26 @@ def pair_maps(tgt_img, ref_img, tgt_depth, ref_depth, pose, K, cfg: LossWeights)
     return photo, color, ddiff, valid
 
 
-def v1_loss(tgt_img, ref_imgs, tgt_depth, ref_depths, poses, poses_inv, K, cfg=None) -> dict:
+def v1_loss(tgt_img, ref_imgs, tgt_depth, ref_depths, poses, poses_inv, K, cfg=None, ref_valid=None) -> dict:
     """SC-Depth V1 loss of a snippet.
 
     tgt_img (B,3,H,W) in [0,1]; ref_imgs list of (B,3,H,W); tgt_depth / ref_depths (B,1,H,W);
     poses[i] = T_ref_i<-tgt (PoseNet(tgt, ref_i)), poses_inv[i] = T_tgt<-ref_i (PoseNet(ref_i, tgt)),
     (B,6) or (B,4,4); K intrinsics at this resolution; cfg LossWeights or dict.
+    ref_valid: optional list of (B,1,H,W) {0,1} masks of the valid content of each reference (v2: the ARN
+    warp leaves black borders); pixels mapping onto invalid reference content are dropped in both directions.
     Returns {"total", "photo", "smooth", "geometry"} scalar tensors (unweighted components, weighted total).
     """
     cfg = _cfg(cfg)
     if not (len(ref_imgs) == len(ref_depths) == len(poses) == len(poses_inv)):
         raise ValueError("ref_imgs, ref_depths, poses and poses_inv must have the same length")
+    if ref_valid is not None and len(ref_valid) != len(ref_imgs):
+        raise ValueError("ref_valid must have one mask per reference image")
+    rvs = ref_valid if ref_valid is not None else [None] * len(ref_imgs)
     fwd, bwd = [], []
-    for ref_img, ref_depth, pose, pose_inv in zip(ref_imgs, ref_depths, poses, poses_inv):
-        fwd.append(pair_maps(tgt_img, ref_img, tgt_depth, ref_depth, pose, K, cfg))
-        bwd.append(pair_maps(ref_img, tgt_img, ref_depth, tgt_depth, pose_inv, K, cfg))
+    for ref_img, ref_depth, pose, pose_inv, rv in zip(ref_imgs, ref_depths, poses, poses_inv, rvs):
+        fwd.append(pair_maps(tgt_img, ref_img, tgt_depth, ref_depth, pose, K, cfg, ref_valid=rv))
+        bwd.append(pair_maps(ref_img, tgt_img, ref_depth, tgt_depth, pose_inv, K, cfg, tgt_valid=rv))
 
     if cfg.per_pixel_min and len(fwd) > 1:
         photo, color, ddiff, valid = (torch.cat([m[k] for m in fwd], 1) for k in range(4))

@@ -1,7 +1,19 @@
-"""SC-Depth V1 training loop: self-supervised depth + pose from 3-frame snippets.
+"""SC-Depth training loop (V1, V2, V3): self-supervised depth + pose from 3-frame snippets.
 
 One iteration: depth of the 3 frames (one batched DepthNet pass over 3B images), poses tgt->ref_i and
 ref_i->tgt (one batched PoseNet pass over 4B pairs), ``v1_loss`` (thesis eq. 3.1), Adam step.
+``model.version`` adds:
+  * v2 (thesis ch. 4): the Auto-Rectify Network (v2_arn.ARN, section ``v2``) first rotates each reference
+    into the target's image plane (``arn_forward``); the depth/pose nets and v1_loss see the rectified
+    references (their black borders masked out through ``ref_valid``) and the total adds
+    rt_weight L_RT + rc_weight L_RC.  The ARN is trained with the other nets (same Adam), stored in the
+    checkpoint under "arn", DDP-wrapped, and not exported (training only);
+  * v3 (thesis ch. 5): the total adds the pseudo-depth terms of ``v3_losses`` (normal matching, confident
+    depth ranking, edge-aware relative normals) on the target, whose teacher map comes with the batch
+    (``batch["pseudo"]``, see data.py); set loss.smooth = 0, use_auto_mask and per_pixel_min (eq. 5.13).
+Validation always evaluates the plain V1 terms (no ARN, no pseudo depth), so val_* records of V1/V2/V3 runs
+compare directly.  The random sampling of V2 (rc_mode random) and V3 (pair sampling) is seeded per
+iteration from (train.seed, iteration, rank), so resumed runs draw the same samples.
 
 Robustness:
   * checkpoints ``OUT/last.ckpt`` every ``train.ckpt_every`` iterations and at the end, written atomically
@@ -49,6 +61,7 @@ from .config import TrainConfig, diff_configs
 from .data import SnippetSampler, TrainData, build_data, collate
 from .ddp import DistInfo, all_true, any_true, barrier, broadcast_module, cleanup, init_distributed
 from .networks import DepthNet, PoseNet, normalize_image, sigmoid_to_depth
+from .v2_arn import ARN, arn_forward, build_arn
 
 CKPT_NAME = "last.ckpt"
 METRICS_NAME = "metrics.jsonl"
@@ -77,13 +90,54 @@ def build_networks(cfg: TrainConfig) -> tuple[DepthNet, PoseNet]:
     return DepthNet(m.num_layers, m.width, m.min_depth, m.max_depth), PoseNet(m.num_layers, m.width)
 
 
-def forward_snippet(depth_net, pose_net, batch: dict, cfg: TrainConfig, device) -> tuple[dict, torch.Tensor]:
-    """SC-Depth V1 loss of a batch of snippets; returns (loss dict, target depth (B,1,h,w))."""
+def build_arn_for(cfg: TrainConfig) -> ARN | None:
+    """The Auto-Rectify Network of a v2 config (section ``v2``), else None."""
+    return build_arn(cfg.v2) if cfg.model.version == "v2" else None
+
+
+ARN_NET_KEYS = ("v2.num_layers", "v2.width", "v2.out_scale", "v2.input_scale")  # must match on resume
+
+
+class ARNStep(torch.nn.Module):
+    """The whole ARN pass of a snippet (``arn_forward``) as one module call, so that DDP sees one forward
+    per iteration although the ARN runs several times.  Returns (rectified refs, their valid masks, losses
+    {"rt", "rc", "arn"}, stats {"rot_before", "rot_after"})."""
+
+    def __init__(self, arn: ARN, cfg):
+        super().__init__()
+        self.arn = arn
+        self.cfg = cfg
+
+    def forward(self, tgt, refs: list, K, generator=None):
+        out = arn_forward(self.arn, tgt, refs, K, self.cfg, generator=generator)
+        return out.ref_imgs, out.ref_valid, out.losses, out.stats
+
+
+def step_generator(seed: int, iteration: int, rank: int = 0) -> torch.Generator:
+    """CPU generator of the random sampling of one iteration (v2 random rotations, v3 pair sampling)."""
+    s = int(np.random.SeedSequence([int(seed), 0x5C3D, int(iteration), int(rank)]).generate_state(1)[0])
+    return torch.Generator().manual_seed(s)
+
+
+def forward_snippet(depth_net, pose_net, batch: dict, cfg: TrainConfig, device, arn=None,
+                    generator: torch.Generator | None = None) -> tuple[dict, torch.Tensor]:
+    """SC-Depth loss of a batch of snippets; returns (loss dict, target depth (B,1,h,w)).
+
+    V1 terms always ({"total", "photo", "smooth", "geometry"}).  arn (an ``ARNStep``, v2): the references
+    are rectified first and {"rt", "rc", "arn", "rot_before", "rot_after"} are added (total += arn).
+    v3 with ``batch["pseudo"]``: {"normal", "rank", "ern", "v3"} are added (total += v3).
+    """
     tgt = batch["tgt"].to(device, non_blocking=True)
     refs = batch["refs"].to(device, non_blocking=True)
     K = batch["K"].to(device, non_blocking=True)
     B = tgt.shape[0]
     r0, r1 = refs[:, 0], refs[:, 1]
+    extra, ref_valid = {}, None
+    if arn is not None:
+        ref_imgs, ref_valid, arn_losses, arn_stats = arn(tgt, [r0, r1], K, generator)
+        r0, r1 = ref_imgs
+        extra.update(arn_losses)
+        extra.update(arn_stats)
     imgs = torch.cat([tgt, r0, r1], 0)
     norm = normalize_image(imgs)
     depth = sigmoid_to_depth(depth_net(norm), cfg.model.min_depth, cfg.model.max_depth)
@@ -94,7 +148,23 @@ def forward_snippet(depth_net, pose_net, batch: dict, cfg: TrainConfig, device) 
     pv = pose_net(a, b)  # T_b<-a
     poses = [pv[:B], pv[B:2 * B]]
     poses_inv = [pv[2 * B:3 * B], pv[3 * B:]]
-    loss = losses_mod.v1_loss(tgt, [r0, r1], d_tgt, [d_r0, d_r1], poses, poses_inv, K, dataclasses.asdict(cfg.loss))
+    if ref_valid is None:
+        loss = losses_mod.v1_loss(tgt, [r0, r1], d_tgt, [d_r0, d_r1], poses, poses_inv, K,
+                                  dataclasses.asdict(cfg.loss))
+    else:
+        loss = losses_mod.v1_loss(tgt, [r0, r1], d_tgt, [d_r0, d_r1], poses, poses_inv, K,
+                                  dataclasses.asdict(cfg.loss), ref_valid=ref_valid)
+    if arn is not None:
+        loss["total"] = loss["total"] + extra["arn"]
+    if cfg.model.version == "v3" and "pseudo" in batch:
+        from .v3_losses import v3_losses
+
+        pseudo = batch["pseudo"].to(device, non_blocking=True)
+        v3 = v3_losses(tgt, [r0, r1], d_tgt, [d_r0, d_r1], poses, poses_inv, K, pseudo, ms=None, cfg=cfg.v3,
+                       generator=generator)
+        loss["total"] = loss["total"] + v3["total"]
+        extra.update(normal=v3["normal"], rank=v3["rank"], ern=v3["ern"], v3=v3["total"])
+    loss.update(extra)
     return loss, d_tgt
 
 
@@ -222,17 +292,28 @@ class Trainer:
             print(f"[train] {data.description}; device {dev}, world size {dist_info.world_size}", flush=True)
 
         depth_net, pose_net = build_networks(cfg)
+        arn = build_arn_for(cfg)  # v2 only; built after the depth/pose nets so their initialisation is V1's
+        if cfg.model.version == "v3" and not getattr(data.train, "has_pseudo", False):
+            raise ConfigError("model.version = v3: the training data has no pseudo depth for its targets "
+                              "(build it with data.build_data and v3.teacher set)")
         params = list(depth_net.parameters()) + list(pose_net.parameters())
+        if arn is not None:
+            params += list(arn.parameters())
         state = {"iteration": 0, "elapsed_s": 0.0, "skipped_steps": 0, "metrics": {}}
         rpath = self._resume_path()
         opt_state = None
         if rpath is not None:
             ck = ckpt_io.load_checkpoint(rpath)
-            changed = [k for k in diff_configs(TrainConfig.from_dict(ck["config"]), cfg) if k.startswith("model.")]
+            changed = [k for k in diff_configs(TrainConfig.from_dict(ck["config"]), cfg)
+                       if k.startswith("model.") or (arn is not None and k in ARN_NET_KEYS)]
             if changed:
                 raise ConfigError(f"resume {rpath}: model config differs from the checkpoint ({', '.join(changed)})")
             depth_net.load_state_dict(ck["depth_net"])
             pose_net.load_state_dict(ck["pose_net"])
+            if arn is not None:
+                if "arn" not in ck:
+                    raise ModelError(f"resume {rpath}: checkpoint has no 'arn' weights (not a v2 checkpoint)")
+                arn.load_state_dict(ck["arn"])
             opt_state = ck.get("optimizer")
             ts = ck.get("train_state", {})
             state.update(iteration=int(ck["iteration"]), elapsed_s=float(ts.get("elapsed_s", 0.0)),
@@ -247,10 +328,24 @@ class Trainer:
                 pose_net.load_state_dict(psd)
             except RuntimeError as e:
                 raise ModelError(f"--init {self.init}: weights do not match model {cfg.model} ({str(e).splitlines()[0]})") from None
+            arn_note = ""
+            if arn is not None and Path(self.init).is_file():  # a v2 checkpoint also initialises the ARN
+                ick = ckpt_io.load_checkpoint(self.init)
+                if "arn" in ick:
+                    try:
+                        arn.load_state_dict(ick["arn"])
+                        arn_note = " (ARN too)"
+                    except RuntimeError as e:
+                        raise ModelError(f"--init {self.init}: ARN weights do not match section v2 "
+                                         f"({str(e).splitlines()[0]})") from None
             if main:
-                print(f"[train] initialised from {self.init}", flush=True)
+                print(f"[train] initialised from {self.init}{arn_note}", flush=True)
         depth_net.to(dev)
         pose_net.to(dev)
+        arn_step = None
+        if arn is not None:
+            arn.to(dev)
+            arn_step = ARNStep(arn, cfg.v2)
         opt = torch.optim.Adam(params, lr=cfg.optim.lr, betas=(cfg.optim.beta1, cfg.optim.beta2),
                                weight_decay=cfg.optim.weight_decay)
         if opt_state is not None:
@@ -263,8 +358,9 @@ class Trainer:
             ids = [dev.index] if dev.type == "cuda" else None
             d_model = DDP(depth_net, device_ids=ids, find_unused_parameters=True)
             p_model = DDP(pose_net, device_ids=ids)
+            a_model = DDP(arn_step, device_ids=ids) if arn_step is not None else None
         else:
-            d_model, p_model = depth_net, pose_net
+            d_model, p_model, a_model = depth_net, pose_net, arn_step
         if main:
             cfg.dump_yaml(self.out / "config.yaml")
 
@@ -298,10 +394,12 @@ class Trainer:
         def save(metrics):
             nonlocal last_ckpt_it
             if main:
+                extra = {"arn": arn.state_dict()} if arn is not None else {}
                 ckpt_io.save_checkpoint(
                     self.out / CKPT_NAME, depth_net, pose_net, cfg.to_dict(), it, metrics,
                     optimizer=opt.state_dict(),
-                    train_state={"elapsed_s": elapsed(), "skipped_steps": skipped, "world_size": dist_info.world_size})
+                    train_state={"elapsed_s": elapsed(), "skipped_steps": skipped, "world_size": dist_info.world_size},
+                    **extra)
             last_ckpt_it = it
 
         try:
@@ -319,12 +417,20 @@ class Trainer:
                 for batch in loader:
                     d_model.train()
                     p_model.train()
-                    loss, _ = forward_snippet(d_model, p_model, batch, cfg, dev)
+                    if a_model is None and cfg.model.version == "v1":
+                        loss, _ = forward_snippet(d_model, p_model, batch, cfg, dev)
+                    else:
+                        if a_model is not None:
+                            a_model.train()
+                        loss, _ = forward_snippet(d_model, p_model, batch, cfg, dev, arn=a_model,
+                                                  generator=step_generator(cfg.train.seed, it, dist_info.rank))
                     ok = all_true(bool(torch.isfinite(loss["total"]).item()), dist_info, dev)
                     opt.zero_grad(set_to_none=True)
                     if ok:
                         loss["total"].backward()
                         ok = losses_mod.gradients_finite(depth_net) and losses_mod.gradients_finite(pose_net)
+                        if arn is not None:
+                            ok = ok and losses_mod.gradients_finite(arn)
                         ok = all_true(ok, dist_info, dev)
                     if ok:
                         if cfg.optim.grad_clip > 0:
@@ -376,6 +482,8 @@ class Trainer:
             # end of training: sync BN buffers, validate, checkpoint
             broadcast_module(depth_net, dist_info)
             broadcast_module(pose_net, dist_info)
+            if arn is not None:
+                broadcast_module(arn, dist_info)
             if it > 0 and last_val_it != it:
                 state["metrics"] = self._validate(depth_net, pose_net, data, it, elapsed())
             if last_ckpt_it != it:

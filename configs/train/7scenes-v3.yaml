@@ -1,0 +1,59 @@
+# SC-DepthV3 on 7-Scenes redkitchen frames 0-799 = configs/train/7scenes.yaml + pseudo-depth losses
+# (thesis ch. 5, eq. 5.13): model.version v3 and the section v3 (= pseudo_rgbd.learning.v3_losses.V3Config),
+# with loss.smooth 0, auto-mask and per-pixel minimum (below). Keys not listed take configs/train/default.yaml.
+# The teacher is YOURS to supply (pseudo-rgbd ships none):
+#   pseudo-rgbd train --config configs/train/7scenes-v3.yaml --teacher path/to/depth_model.onnx
+# (MiDaS/DPT/LeReS-like, input NCHW RGB in [0,1]; v3.teacher_output=depth for LeReS-style depth outputs) or
+# --teacher FOLDER of per-frame maps (.npy / 16-bit .png, frame number in the name). Its map of every training
+# target is computed once at start-up. `--teacher standin` fakes a teacher from the Kinect depth: for tests
+# and measurements only.
+data:
+  kind: sequence  # a 7-Scenes folder read by open_sequence
+  path: $DATA/7scenes-redkitchen  # $DATA = the shared data folder
+  frames: "0:800"  # training frames: the project's split allows 0-799 only
+  val_frames: "800:1000:10"  # monitoring only
+  skip: 8  # k: snippets [t-8, t, t+8]
+  width: 160  # 640x480 -> 160x128
+  height: 128  # multiple of 32
+  static_threshold: 1.0  # drop snippets with (nearly) no image change
+augment:
+  enabled: true  # scale-crop, flip, colour jitter: the pseudo depth must get the same crop/flip as the image
+model:
+  version: v3  # v1 | v2 | v3
+  num_layers: 18  # ResNet-18 encoders (from scratch)
+  width: 0.25  # channel multiplier
+  min_depth: 0.1  # sigmoid -> depth range (model units)
+  max_depth: 100.0  # upper end of the depth range
+loss:
+  photo: 1.0  # alpha (eq. 5.13)
+  geometry: 0.5  # beta
+  smooth: 0.0  # the normal matching loss L_N replaces the smoothness loss (§5.3.4)
+  use_auto_mask: true  # auto-mask (§5.3.1)
+  per_pixel_min: true  # per-pixel minimum reprojection over the references (§5.3.1)
+v3:
+  teacher: ""  # REQUIRED: model.onnx | folder of maps | standin (tests/measurements only)
+  teacher_output: inverse_depth  # what the teacher outputs: depth (LeReS) | inverse_depth (MiDaS/DPT)
+  normal_weight: 0.1  # gamma: normal matching loss L_N (eq. 5.11)
+  rank_weight: 0.1  # delta: confident depth ranking loss L_CDR (eq. 5.10)
+  ern_weight: 0.1  # epsilon: edge-aware relative normal loss L_ERN (eq. 5.12)
+  tau: 0.15  # ranking tolerance (pairs with ratio within 1 +- tau dropped)
+  dynamic_ratio: 0.2  # lowest 20% of M_s are dynamic
+  global_ratio: 0.1  # random global pairs per image (fraction of H*W)
+  ern_anchors: 1000  # edge anchors per image and edge map
+  ern_min_dist: 3  # edge-guided sampling distance range (px) ...
+  ern_max_dist: 20  # ... exclusive upper end
+  edge_threshold: 0.1  # Sobel magnitude >= this fraction of the image maximum is an edge
+optim:
+  lr: 3.0e-4  # as configs/train/7scenes.yaml
+  batch_size: 4  # snippets per iteration
+train:
+  out_dir: runs/7scenes-v3  # checkpoints + metrics.jsonl + previews (git-ignored)
+  max_minutes: 70  # CPU time budget
+  ckpt_every: 100  # iterations between checkpoints
+  val_every: 250  # iterations between validations
+  log_every: 10  # iterations between train records
+  preview_every: 250  # iterations between depth previews
+  num_threads: 1  # 1 thread on the shared 2-core machine
+val:
+  max_snippets: 20  # validation snippets
+  max_depth: 10.0  # depth metrics cap (metres)
