@@ -64,6 +64,8 @@ train:  # Loop length, budgets, logging, checkpointing, reproducibility.
   num_workers: 0  # DataLoader worker processes (0 = in the main process)
   device: auto  # auto (cuda if available else cpu) | cpu | cuda | cuda:N
   max_bad_steps: 20  # this many NaN/Inf losses or gradients in a row stop training with an error
+  pose_source: net  # net (SC-Depth, self-supervised) | gt: warp with the data's exact poses and train the pose net on them (not SC-Depth; see learning/pose_supervision.py)
+  pose_sup_weight: 1.0  # weight of the L1 pose loss when pose_source is gt
 val:  # Validation on held-out snippets: photometric loss, and depth metrics where GT depth exists.
   max_snippets: 40  # evenly sub-sample the validation snippets to at most this many
   min_depth: 0.1  # depth metrics: ignore GT below this (metres)

@@ -1,6 +1,9 @@
-# Shipped model models/synthetic: SC-Depth V1 trained from scratch on rendered 'room' sequences of
+# Shipped model models/synthetic (used by the demo): trained from scratch on rendered 'room' sequences of
 # pseudo_rgbd.synth with seeds 1..4 (the demo renders seed 0, so it never sees its test scene); seed 100 is
-# the validation sequence, with exact GT depth. ~25 minutes of CPU training; see models/synthetic/README.md.
+# the validation sequence, with exact GT depth. NOT purely self-supervised: train.pose_source is gt, i.e. the
+# views are warped with the generator's exact poses and the pose net is trained on them, while depth is learned
+# by the V1 photometric + geometry losses. Measured: self-supervised (pose_source net) from scratch collapsed
+# to a constant depth within 600 iterations on this CPU budget (val AbsRel 0.315 = constant prediction).
 # Keys not listed here take the defaults of configs/train/default.yaml.
 data:
   kind: synthetic  # frames come from pseudo_rgbd.synth.generate, rendered directly at the training size
@@ -9,8 +12,8 @@ data:
   synth_seeds: [1, 2, 3, 4]  # training scenes/paths (demo uses seed 0)
   synth_val_seed: 100  # validation scene/path
   skip: 2  # k: ~6 cm baseline
-  width: 160  # same input size as models/7scenes
-  height: 128  # multiple of 32
+  width: 128  # 4:3 like the demo's 320x240 video
+  height: 96  # multiple of 32
   static_threshold: 1.0  # drop snippets with (nearly) no image change
 augment:
   enabled: true  # scale-crop, flip, colour jitter with K in step
@@ -20,11 +23,12 @@ model:
   min_depth: 0.1  # sigmoid -> depth range in model units (thesis 0.1..100)
   max_depth: 100.0  # upper end of the depth range (model units)
 optim:
-  lr: 3.0e-4  # deviation from the thesis 1e-4 for the short from-scratch budget
+  lr: 5.0e-4  # deviation from the thesis 1e-4 for the short from-scratch budget
   batch_size: 4  # snippets per iteration
 train:
   out_dir: runs/synthetic  # checkpoints + metrics.jsonl + previews (git-ignored)
-  max_minutes: 25  # CPU time budget (training wall time, summed over resumes)
+  max_minutes: 35  # CPU time budget (training wall time, summed over resumes)
+  pose_source: gt  # exact generator poses warp the views and supervise the pose net (see header)
   ckpt_every: 50  # iterations between checkpoints
   val_every: 100  # iterations between validations
   log_every: 10  # iterations between train records

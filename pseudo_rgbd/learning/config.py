@@ -120,6 +120,8 @@ class RunConfig:
     num_workers: int = 0  # DataLoader worker processes (0 = in the main process)
     device: str = "auto"  # auto (cuda if available else cpu) | cpu | cuda | cuda:N
     max_bad_steps: int = 20  # this many NaN/Inf losses or gradients in a row stop training with an error
+    pose_source: str = "net"  # net (SC-Depth, self-supervised) | gt: warp with the data's exact poses and train the pose net on them (not SC-Depth; see learning/pose_supervision.py)
+    pose_sup_weight: float = 1.0  # weight of the L1 pose loss when pose_source is gt
 
 
 @dataclass

@@ -47,6 +47,7 @@ from torch.utils.data.distributed import DistributedSampler
 from ..camera import Camera
 from ..errors import ConfigError, SequenceError
 from ..io.frame import FrameData, Sequence, parse_frames
+from .pose_supervision import snippet_relative_poses
 from .config import AugmentConfig, DataConfig, TrainConfig
 
 
@@ -172,6 +173,7 @@ class FrameStore:
     loader: object = None
     thumbs: dict = field(default_factory=dict)
     pseudo: dict = field(default_factory=dict)
+    poses: dict = field(default_factory=dict)  # source index -> ground-truth T_wc (4x4) when the sequence has it
 
     def image(self, i: int) -> np.ndarray:
         """(h,w,3) uint8 training-size image of source frame ``i``."""
@@ -209,7 +211,7 @@ def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(
     teacher_indices = set(indices) if teacher_indices is None else set(int(i) for i in teacher_indices)
     pseudo = {}
     imgs = np.empty((len(indices), height, width, 3), np.uint8) if preload else None
-    depths, thumbs = {}, {}
+    depths, thumbs, poses = {}, {}, {}
     from tqdm import tqdm
 
     def prepare(fr: FrameData) -> np.ndarray:
@@ -225,6 +227,8 @@ def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(
                                  disable=len(indices) < 50 or not os.isatty(2))):
         fr = seq._load(i)
         img = prepare(fr)
+        if fr.pose_gt is not None and np.all(np.isfinite(fr.pose_gt)):
+            poses[i] = np.asarray(fr.pose_gt, np.float64)
         if preload:
             imgs[row] = img
         else:
@@ -247,7 +251,7 @@ def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(
                 m = remap_depth_like(m, maps)
             pseudo[row] = resize_depth_like(m, width, height)
     store = FrameStore(imgs, cam0.scaled(width, height), {i: r for r, i in enumerate(indices)}, depths, str(seq.path),
-                       thumbs=thumbs, pseudo=pseudo)
+                       thumbs=thumbs, pseudo=pseudo, poses=poses)
     if not preload:
         store.loader = lambda i: prepare(seq._load(i))
     return store
@@ -380,6 +384,9 @@ class SnippetDataset(Dataset):
                 "index": idx, "flipped": flipped}
         if maps:
             item["pseudo"] = torch.from_numpy(np.ascontiguousarray(maps[0], dtype=np.float32))[None]
+        rel = snippet_relative_poses(st.poses, (a, t, b), flipped) if st.poses else None
+        if rel is not None:
+            item["gt_rel"] = torch.from_numpy(rel)
         return item
 
     @property
@@ -681,4 +688,6 @@ def collate(batch: list[dict]) -> dict:
            "K": torch.stack([b["K"] for b in batch]), "index": torch.tensor([b["index"] for b in batch])}
     if batch and all("pseudo" in b for b in batch):
         out["pseudo"] = torch.stack([b["pseudo"] for b in batch])
+    if batch and all("gt_rel" in b for b in batch):
+        out["gt_rel"] = torch.stack([b["gt_rel"] for b in batch])  # (B,4,4,4): T_a<-t, T_b<-t, T_t<-a, T_t<-b
     return out

@@ -61,6 +61,7 @@ from .config import TrainConfig, diff_configs
 from .data import SnippetSampler, TrainData, build_data, collate
 from .ddp import DistInfo, all_true, any_true, barrier, broadcast_module, cleanup, init_distributed
 from .networks import DepthNet, PoseNet, normalize_image, sigmoid_to_depth
+from .pose_supervision import pose_supervision_loss
 from .v2_arn import ARN, arn_forward, build_arn
 
 CKPT_NAME = "last.ckpt"
@@ -148,6 +149,15 @@ def forward_snippet(depth_net, pose_net, batch: dict, cfg: TrainConfig, device, 
     pv = pose_net(a, b)  # T_b<-a
     poses = [pv[:B], pv[B:2 * B]]
     poses_inv = [pv[2 * B:3 * B], pv[3 * B:]]
+    if cfg.train.pose_source == "gt":  # not SC-Depth: exact poses warp, the pose net learns them (pose_supervision.py)
+        if "gt_rel" not in batch:
+            raise ConfigError("train.pose_source: gt needs ground-truth poses for every training frame "
+                              "(the data has none); use train.pose_source=net")
+        gt = batch["gt_rel"].to(device, non_blocking=True)
+        poses, poses_inv = [gt[:, 0], gt[:, 1]], [gt[:, 2], gt[:, 3]]
+        extra["pose_sup"] = pose_supervision_loss(pv, torch.cat([gt[:, 0], gt[:, 1], gt[:, 2], gt[:, 3]], 0))
+    elif cfg.train.pose_source != "net":
+        raise ConfigError(f"train.pose_source: expected net or gt, got '{cfg.train.pose_source}'")
     if ref_valid is None:
         loss = losses_mod.v1_loss(tgt, [r0, r1], d_tgt, [d_r0, d_r1], poses, poses_inv, K,
                                   dataclasses.asdict(cfg.loss))
@@ -156,6 +166,8 @@ def forward_snippet(depth_net, pose_net, batch: dict, cfg: TrainConfig, device, 
                                   dataclasses.asdict(cfg.loss), ref_valid=ref_valid)
     if arn is not None:
         loss["total"] = loss["total"] + extra["arn"]
+    if "pose_sup" in extra:
+        loss["total"] = loss["total"] + cfg.train.pose_sup_weight * extra["pose_sup"]
     if cfg.model.version == "v3" and "pseudo" in batch:
         from .v3_losses import v3_losses
 
