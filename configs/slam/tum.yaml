@@ -1,0 +1,69 @@
+# Pseudo-RGBD SLAM settings for indoor sequences (TUM RGB-D, 7-Scenes, synthetic room, videos).
+# Keys are the fields of pseudo_rgbd.slam.config.SlamConfig; units: pixels at the native resolution
+# unless said, depth units = metres for sensor depth, model units for network depth.
+
+# --- input / depth
+tracking_width: 0          # resize frames to this width before tracking (0 = native)
+init_from_gt: false        # start at the first ground-truth pose instead of the identity
+# bf: virtual stereo baseline x fx (ORB-SLAM2 "Camera.bf"). Every observation with close depth d gets the
+# extra residual uR = u - bf/d, i.e. an inverse-depth error scaled by bf: a larger bf trusts the (predicted)
+# depth more against the 2D reprojection; a smaller bf makes tracking closer to monocular.
+bf: 40.0
+sensor_bf: 120.0           # bf with --depth sensor (metric sensor depth: implied depth sigma d^2/bf px, ~3x more trust than bf;
+                           # bf 40 let local BA drift on the synthetic room, 120 did not)
+th_depth: 40.0             # close/far split: depth > th_depth*bf/fx is "far" (monocular observation only)
+min_depth: 0.05            # depths below this are invalid
+depth_scale: 1.0           # multiplies the source depth and pose-net translation (1 = the network's scale)
+
+# --- ORB features
+n_features: 1000           # features per image (640x480)
+scale_factor: 1.2          # pyramid scale between levels
+n_levels: 8                # pyramid levels
+fast_threshold: 7          # FAST threshold of the candidate corners
+candidate_factor: 2.5      # detect this many times n_features, keep n_features spread over the grid
+grid_cell: 32              # spreading grid cell (pixels at each level)
+
+# --- motion model (thesis eq. 3.11)
+motion_model: pose_net     # pose_net (falls back to constant_velocity without a pose network) | constant_velocity
+
+# --- tracking
+search_radius_last: 7.0    # window (px x scale^level) for matches projected from the last frame
+search_radius_local: 3.0   # window factor for local-map points (x 2.5 or 4 by viewing angle, x scale^level)
+match_th_high: 100         # max Hamming distance of a projection match
+match_th_low: 50           # max Hamming distance when fusing points into keyframes
+match_ratio: 0.8           # best/second-best ratio (same level) for local-map matches
+match_ratio_last: 0.8      # the same for last-frame matches (1 = off)
+orientation_check: true    # rotation-histogram consistency of last-frame matches
+chi2_mono: 5.991           # chi^2 outlier threshold, 2 dof (95%)
+chi2_stereo: 7.815         # chi^2 outlier threshold, 3 dof (95%)
+pose_opt_rounds: 4         # motion-only BA: rounds of (optimise, re-classify outliers)
+pose_opt_iters: 10         # Gauss-Newton iterations per round
+min_matches_last: 20       # fewer last-frame matches: retry with a 2x window
+min_inliers: 30            # fewer map-point inliers after the local map: frame is lost
+view_cos_min: 0.5          # map points seen within 60 deg of their mean viewing direction
+local_kf_neighbors: 10     # covisible neighbours added per local keyframe
+max_local_keyframes: 40    # size of the local map of tracking (keyframes)
+
+# --- keyframes
+kf_ref_ratio: 0.9          # insert when tracked < ratio x points tracked by the reference keyframe
+                           # (ORB-SLAM2: 0.9 mono, 0.75 RGB-D; 0.9 gave the lower 7-Scenes ATE here)
+kf_close_tracked: 100      # ... or when fewer close points than this are tracked
+kf_close_untracked: 70     # ... and more than this many close points could be added
+kf_min_frames: 0           # min frames between keyframes (when local mapping is idle)
+kf_busy_frames: 1000       # ... or this many while local mapping is busy (BA is not interruptible; 1000 = off, ORB-SLAM2)
+kf_max_frames: 30          # max frames between keyframes (ORB-SLAM2: fps)
+kf_min_new_points: 100     # new points per keyframe: all close depths, at least this many closest
+
+# --- local mapping
+local_mapping: true        # run local mapping at all
+local_mapping_thread: true # in its own thread (false: inline after each keyframe; deterministic)
+ba_process: true           # solve local BA in a worker process (GTSAM holds the GIL)
+ba_window: 10              # keyframes optimised by local BA (covisible window); observers outside are fixed
+ba_iterations: 10          # Levenberg-Marquardt iterations (two passes of half)
+ba_max_points: 3000        # max points in one local BA (most observed first)
+fuse_neighbors: 10         # covisible keyframes fused with a new keyframe (duplicates merged, 0 = off)
+fuse_radius: 3.0           # fusion window factor (px x scale^level)
+cull_found_ratio: 0.25     # cull a recent point found in < 25% of the frames where it was visible
+cull_min_obs: 2            # ... or observed by fewer keyframes than this two keyframes after its creation
+cull_kf_redundant: 0.9     # cull a keyframe when 90% of its close points are seen by >= 3 other keyframes
+cull_kf: true              # enable keyframe culling

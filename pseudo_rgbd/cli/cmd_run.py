@@ -1,0 +1,111 @@
+"""`pseudo-rgbd run`: Pseudo-RGBD SLAM on a sequence -> trajectory, keyframes, sparse map, run.json."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ..errors import ConfigError, ModelError, PseudoRGBDError
+from ..paths import MODELS_DIR
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "run", help="run the Pseudo-RGBD SLAM on a video / image folder / dataset sequence",
+        description="Track a sequence with ORB features + predicted (or sensor) depth, ORB-SLAM2 style on GTSAM. "
+                    "Writes trajectory.tum, trajectory.kitti, keyframes.tum, map_points.ply and run.json to --out.",
+    )
+    p.add_argument("input", help="video file, image folder, TUM RGB-D folder, KITTI sequence folder or 7-Scenes folder")
+    p.add_argument("--calib", default=None, help="calibration file (default: the sequence's own)")
+    p.add_argument("--model", default=None, help="model folder models/NAME (default: models/kitti for KITTI, "
+                                                  "models/7scenes otherwise, if present)")
+    p.add_argument("--depth", choices=("net", "sensor"), default="net",
+                   help="depth source: the depth network (pseudo-RGBD, default) or the sequence's depth maps")
+    p.add_argument("--out", default="out/run", help="output folder (default out/run)")
+    p.add_argument("--frames", default=None, metavar="A:B:C", help="frame selection START:STOP:STEP")
+    p.add_argument("--config", default=None, help="SLAM config YAML (default configs/slam/kitti.yaml for KITTI, "
+                                                   "else configs/slam/tum.yaml)")
+    p.add_argument("--motion", choices=("pose_net", "constant_velocity"), default=None,
+                   help="initial pose of each frame (default: from the config)")
+    p.add_argument("--no-loop", action="store_true", help="disable loop closing")
+    p.add_argument("--no-dense", action="store_true", help="disable the dense TSDF map (mesh.ply, dense_points.ply)")
+    p.add_argument("--rerun", choices=("off", "save", "spawn", "serve", "connect"), default="off",
+                   help="Rerun visualisation (default off)")
+    p.add_argument("--rerun-url", default=None, help="viewer URL for --rerun connect")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def _is_kitti(seq) -> bool:
+    return type(seq).__name__ == "KittiSequence"
+
+
+def run(args) -> int:
+    from ..io.sequences import open_sequence
+    from ..io.trajectory import Trajectory
+    from ..slam.config import SlamConfig, default_config_path
+    from ..slam.depth_source import NetDepth, SensorDepth
+    from ..slam.motion_model import MotionModel
+    from ..slam.run_outputs import timing_table, write_outputs
+    from ..slam.system import System
+
+    seq = open_sequence(args.input, args.frames, args.calib)
+    if seq.camera is None:
+        raise ConfigError(f"{args.input}: no calibration found; pass --calib CAM.yaml")
+    kitti = _is_kitti(seq)
+    cfg_path = Path(args.config) if args.config else default_config_path("kitti" if kitti else "tum")
+    cfg = SlamConfig.from_yaml(cfg_path)
+    if args.motion:
+        cfg = cfg.replace(motion_model=args.motion)
+    model = None
+    model_dir = Path(args.model) if args.model else MODELS_DIR / ("kitti" if kitti else "7scenes")
+    need_model = args.depth == "net" or cfg.motion_model == "pose_net"
+    if need_model:
+        if (model_dir / "model.json").is_file():
+            from ..learning.onnx_model import load_model
+
+            model = load_model(model_dir)
+        elif args.depth == "net":
+            raise ModelError(f"model folder {model_dir}: not found (expected depth.onnx, model.json); "
+                             "pass --model models/NAME or --depth sensor")
+    if args.depth == "sensor":
+        if len(seq) and seq[0].depth is None:
+            from ..errors import SequenceError
+
+            raise SequenceError(f"{args.input}: --depth sensor needs a sequence with depth maps (this one has none); "
+                                "use --depth net")
+        depth = SensorDepth(cfg.depth_scale)
+    else:
+        depth = NetDepth(model, cfg.depth_scale)
+    motion = MotionModel(cfg.motion_model, model, cfg.depth_scale)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    system = System(seq.camera, cfg, depth, motion, total_frames=len(seq))
+    from ..slam.observers import make_observers
+
+    system.observers.extend(make_observers(args, system.cam, out, kitti))
+    gt_poses = seq.gt_poses() if hasattr(seq, "gt_poses") else None
+    extra = {"input": str(args.input), "config": str(cfg_path), "depth": args.depth,
+             "model": str(model_dir) if model is not None else None, "motion_model": motion.kind,
+             "loop_closing": False if args.no_loop else "not available"}
+
+    try:
+        res = system.run(seq, progress=not args.no_progress)
+    except BaseException as e:
+        res = getattr(e, "slam_result", None)
+        if res is not None:
+            s = write_outputs(res, out, extra)
+            print(f"\nstopped after {s['frames']} frames; outputs so far written to {out}", file=sys.stderr)
+            print(timing_table(s), file=sys.stderr)
+        raise
+    gt = None
+    if gt_poses is not None and len(gt_poses) == len(res.poses):
+        import numpy as np
+
+        ok = np.isfinite(gt_poses).all(axis=(1, 2))
+        gt = Trajectory(res.stamps[ok], gt_poses[ok])
+    s = write_outputs(res, out, extra, gt=gt)
+    print(timing_table(s))
+    print(f"outputs written to {out}")
+    return 0

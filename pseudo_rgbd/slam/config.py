@@ -1,0 +1,124 @@
+"""SLAM settings: one flat dataclass, loaded from configs/slam/*.yaml (every key documented there)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+from ..errors import ConfigError
+from ..paths import CONFIGS_DIR
+
+
+@dataclass
+class SlamConfig:
+    """Thresholds of the Pseudo-RGBD SLAM. Units: pixels at the tracking resolution, metres (or model units)."""
+
+    # --- input / depth
+    tracking_width: int = 0  # resize images to this width before tracking (0 = native); height keeps aspect
+    init_from_gt: bool = False  # start at the first ground-truth pose (evaluation convenience; else identity)
+    bf: float = 40.0  # virtual stereo baseline x fx (pixels*metres) at the native resolution; uR = u - bf/d
+    sensor_bf: float = 0.0  # bf used with sensor depth (0 = bf): metric sensor depth may be trusted more
+    th_depth: float = 40.0  # close/far split: points deeper than th_depth*bf/fx are far (monocular)
+    min_depth: float = 0.05  # depths below this are invalid
+    depth_scale: float = 1.0  # multiplies the source depth (net units -> map units); 1 = the network's scale
+    # --- ORB features
+    n_features: int = 1000
+    scale_factor: float = 1.2
+    n_levels: int = 8
+    fast_threshold: int = 7  # FAST threshold of the candidate detection (ORB-SLAM2 minThFAST)
+    candidate_factor: float = 2.5  # detect candidate_factor*n_features corners, keep n_features spread over the grid
+    grid_cell: int = 32  # cell size (pixels at each level) of the spreading grid
+    # --- motion model
+    motion_model: str = "pose_net"  # "pose_net" (thesis eq. 3.11) or "constant_velocity"; pose_net falls back to CV
+    # --- tracking
+    search_radius_last: float = 7.0  # window (px, x scale^level) for matches from the last frame (ORB-SLAM2 th=7)
+    search_radius_local: float = 3.0  # window factor for local-map projection (ORB-SLAM2 RGB-D th=3)
+    match_th_high: int = 100  # Hamming distance accepted for a match (ORB-SLAM2 TH_HIGH)
+    match_th_low: int = 50  # Hamming distance for frame-to-frame matches (ORB-SLAM2 TH_LOW)
+    match_ratio: float = 0.8  # best/second-best ratio when both lie on the same level (local map)
+    match_ratio_last: float = 1.0  # same for frame-to-frame matches (1 = off, as ORB-SLAM2)
+    orientation_check: bool = True  # keep only matches in the 3 dominant rotation bins (frame-to-frame)
+    chi2_mono: float = 5.991  # chi^2 (2 dof, 95%) outlier threshold of a monocular observation
+    chi2_stereo: float = 7.815  # chi^2 (3 dof, 95%) outlier threshold of an RGB-D (u, v, uR) observation
+    pose_opt_rounds: int = 4  # rounds of (optimise, classify outliers)
+    pose_opt_iters: int = 10  # Gauss-Newton iterations per round
+    min_matches_last: int = 20  # fewer matches from the last frame: widen the window x2 and retry
+    min_inliers: int = 30  # tracking-quality test: fewer inliers after the local map = lost
+    view_cos_min: float = 0.5  # map point seen at most 60 deg off its mean viewing direction
+    local_kf_neighbors: int = 10  # covisible neighbours added per local keyframe
+    max_local_keyframes: int = 40  # keyframes forming the local map of tracking
+    # --- keyframes
+    kf_ref_ratio: float = 0.9  # new keyframe when tracked points < ratio x points of the reference keyframe
+    kf_close_tracked: int = 100  # ... or when fewer than this many close points are tracked
+    kf_close_untracked: int = 70  # ... and more than this many close points are not
+    kf_min_frames: int = 0  # frames between keyframes at least (when local mapping is idle)
+    kf_busy_frames: int = 1000  # ... or at least this many while local mapping is busy (its BA cannot be interrupted)
+    kf_max_frames: int = 30  # a keyframe at least every this many frames (ORB-SLAM2: fps)
+    kf_min_new_points: int = 100  # a keyframe creates points from all close depths, at least this many closest
+    # --- local mapping
+    local_mapping: bool = True  # run local mapping (BA, culling) at all
+    local_mapping_thread: bool = True  # in a background thread (False: inline, deterministic; tests)
+    ba_process: bool = True  # solve local BA in a worker process (GTSAM holds the GIL; a process never blocks tracking)
+    ba_window: int = 10  # covisible keyframes optimised by local BA (the rest that see the points are fixed)
+    ba_iterations: int = 10  # Levenberg-Marquardt iterations of local BA
+    ba_max_points: int = 3000  # cap on the points in one local BA (the most observed kept)
+    fuse_neighbors: int = 10  # covisible keyframes whose points are fused with a new keyframe's (0 = off)
+    fuse_radius: float = 3.0  # window factor (px x scale^level) of the fusion search (ORB-SLAM2 th=3)
+    cull_found_ratio: float = 0.25  # map point culled when found/visible < this
+    cull_min_obs: int = 3  # ... or observed by fewer keyframes than this (2 KFs after its creation)
+    cull_kf_redundant: float = 0.9  # keyframe culled when this share of its points is seen by >= 3 other keyframes
+    cull_kf: bool = True  # enable keyframe culling
+
+    @staticmethod
+    def from_dict(d: dict, source: str = "config") -> "SlamConfig":
+        cfg = SlamConfig()
+        names = {f.name: f for f in dataclasses.fields(SlamConfig)}
+        for k, v in (d or {}).items():
+            if k not in names:
+                raise ConfigError(f"{source}: unknown key '{k}' (expected one of {', '.join(sorted(names))})")
+            default = getattr(cfg, k)
+            try:
+                if isinstance(default, bool):
+                    if not isinstance(v, bool):
+                        raise ValueError
+                elif isinstance(default, int):
+                    if float(v) != int(v):
+                        raise ValueError
+                    v = int(v)
+                elif isinstance(default, float):
+                    v = float(v)
+                elif isinstance(default, str):
+                    v = str(v)
+            except (TypeError, ValueError):
+                raise ConfigError(f"{source}: key '{k}': expected {type(default).__name__}, got {v!r}") from None
+            setattr(cfg, k, v)
+        if cfg.motion_model not in ("pose_net", "constant_velocity"):
+            raise ConfigError(f"{source}: key 'motion_model': expected pose_net or constant_velocity")
+        return cfg
+
+    @staticmethod
+    def from_yaml(path: str | Path) -> "SlamConfig":
+        p = Path(path)
+        if not p.exists():
+            raise ConfigError(f"{p}: SLAM config not found")
+        try:
+            d = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{p}: invalid YAML ({e.__class__.__name__})") from None
+        if not isinstance(d, dict):
+            raise ConfigError(f"{p}: expected a mapping of key: value")
+        return SlamConfig.from_dict(d, str(p))
+
+    def replace(self, **kw) -> "SlamConfig":
+        return dataclasses.replace(self, **kw)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def default_config_path(name: str) -> Path:
+    """configs/slam/NAME.yaml."""
+    return CONFIGS_DIR / "slam" / f"{name}.yaml"

@@ -1,0 +1,350 @@
+"""Local mapping (ORB-SLAM2 LocalMapping): per new keyframe, update the points' viewing data and the
+covisibility graph, cull recent map points, run local BA over the covisible window, cull redundant
+keyframes.
+
+It runs in its own thread. GTSAM holds Python's GIL while it optimises, so by default the local BA
+itself is solved in a worker process (``ba_process``): the thread snapshots the window under the map
+lock, waits for the process (the GIL is free meanwhile, tracking goes on), then writes the result
+back under the lock. When several keyframes are queued, they are all processed and one BA runs.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+
+import numpy as np
+
+from .config import SlamConfig
+from .keyframe import KeyFrame
+from .map import Map
+from .matcher import KeypointGrid, MatchQuery, search_by_projection
+from .optimizer import BAProblem, BAResult, Intrinsics, local_bundle_adjustment
+
+
+class LocalMapping:
+    """Keyframe queue + worker. Use insert(kf); idle / queue_len for the keyframe decision; finish()."""
+
+    def __init__(self, cfg: SlamConfig, slam_map: Map, K: Intrinsics, threaded: bool | None = None):
+        self.cfg = cfg
+        self.map = slam_map
+        self.K = K
+        self.threaded = cfg.local_mapping_thread if threaded is None else threaded
+        self.inv_sigma2 = 1.0 / (cfg.scale_factor ** (2 * np.arange(cfg.n_levels)))
+        self._q: queue.Queue[KeyFrame] = queue.Queue()
+        self._busy = False
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._pool = None
+        self._recent: list[int] = []  # recently created map points under test
+        self.ba_time_s = 0.0
+        self.n_ba = 0
+        self.n_kf_culled = 0
+        self.n_pt_culled = 0
+        self.error: BaseException | None = None
+        if cfg.local_mapping and cfg.ba_process:
+            from .ba_worker import BAWorker
+
+            self._pool = BAWorker()
+        if self.threaded and cfg.local_mapping:
+            self._thread = threading.Thread(target=self._loop, name="local-mapping", daemon=True)
+            self._thread.start()
+
+    # ---------------------------------------------------------------------------------- interface
+    @property
+    def idle(self) -> bool:
+        return not self._busy and self._q.empty()
+
+    @property
+    def queue_len(self) -> int:
+        return self._q.qsize()
+
+    def insert(self, kf: KeyFrame) -> None:
+        if not self.cfg.local_mapping:
+            return
+        if self.threaded:
+            self._q.put(kf)
+        else:
+            self._process_batch([kf])
+
+    def finish(self, timeout: float = 120.0) -> None:
+        """Process what is queued, then stop the thread and the BA process."""
+        if self._thread is not None:
+            t0 = time.time()
+            while (not self._q.empty() or self._busy) and time.time() - t0 < timeout and self._thread.is_alive():
+                time.sleep(0.01)
+            self._stop.set()
+            self._thread.join(timeout=timeout)
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
+
+    def abort(self) -> None:
+        """Stop now (Ctrl-C): drop the queue."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=30)
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
+
+    # ---------------------------------------------------------------------------------- worker
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                kf = self._q.get(timeout=0.02)
+            except queue.Empty:
+                continue
+            self._busy = True
+            try:
+                batch = [kf]
+                while True:
+                    try:
+                        batch.append(self._q.get_nowait())
+                    except queue.Empty:
+                        break
+                self._process_batch(batch)
+            except BaseException as e:  # keep the error for the main thread
+                self.error = e
+            finally:
+                self._busy = False
+
+    def _process_batch(self, kfs: list[KeyFrame]) -> None:
+        for kf in kfs:
+            with self.map.lock:
+                self._process_keyframe(kf)
+                self._cull_points(kf)
+                if self.cfg.fuse_neighbors > 0 and not kf.bad:
+                    self._search_in_neighbors(kf)
+        last = kfs[-1]
+        if last.bad:
+            return
+        t0 = time.perf_counter()
+        self._local_ba(last)
+        self.ba_time_s += time.perf_counter() - t0
+        if self.cfg.cull_kf:
+            with self.map.lock:
+                self._cull_keyframes(last)
+
+    def _process_keyframe(self, kf: KeyFrame) -> None:
+        """Update normals of the keyframe's points (running mean of viewing directions) and its links."""
+        pts = self.map.points
+        idx = np.flatnonzero(kf.mp >= 0)
+        ids = kf.mp[idx]
+        good = ~pts.bad[ids]
+        idx, ids = idx[good], ids[good]
+        old = pts.first_kf[ids] != kf.id
+        idx, ids = idx[old], ids[old]
+        if len(ids):
+            d = pts.pos[ids] - kf.center
+            dn = d / np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None]
+            nobs = np.array([len(pts.obs[p]) for p in ids.tolist()], dtype=np.float64)
+            nrm = pts.normal[ids] * np.maximum(nobs - 1, 1)[:, None] + dn
+            pts.normal[ids] = nrm / np.maximum(np.linalg.norm(nrm, axis=1), 1e-12)[:, None]
+        new = kf.mp[(kf.mp >= 0)]
+        self._recent.extend(new[pts.first_kf[new] == kf.id].tolist())
+        self.map.update_connections(kf)
+
+    def _cull_points(self, kf: KeyFrame) -> None:
+        """ORB-SLAM2 MapPointCulling over the recently created points."""
+        cfg = self.cfg
+        pts = self.map.points
+        if not self._recent:
+            return
+        r = np.asarray(self._recent, dtype=np.int64)
+        r = r[~pts.bad[r]]
+        if len(r) == 0:
+            self._recent = []
+            return
+        age = kf.id - pts.first_kf[r]
+        nobs = np.array([len(pts.obs[p]) for p in r.tolist()])
+        bad = (pts.found_ratio(r) < cfg.cull_found_ratio) | ((age >= 2) & (nobs < cfg.cull_min_obs))
+        for p in r[bad].tolist():
+            self.map.cull_point(p)
+        self.n_pt_culled += int(bad.sum())
+        keep = ~bad & (age < 3)
+        self._recent = r[keep].tolist()
+
+    def _fuse(self, kf: KeyFrame, ids: np.ndarray) -> int:
+        """Project map points ids into kf; matched keypoints get the point (free) or are fused with it
+        (ORB-SLAM2 ORBmatcher::Fuse). Returns the number of new associations."""
+        cfg = self.cfg
+        m = self.map
+        pts = m.points
+        ids = ids[~pts.bad[ids]]
+        ids = ids[~np.isin(ids, kf.mp)]
+        if len(ids) == 0:
+            return 0
+        T_cw = kf.T_cw
+        P = pts.pos[ids]
+        Xc = P @ T_cw[:3, :3].T + T_cw[:3, 3]
+        z = Xc[:, 2]
+        zs = np.where(z > 1e-9, z, 1e-9)
+        u = self.K.fx * Xc[:, 0] / zs + self.K.cx
+        v = self.K.fy * Xc[:, 1] / zs + self.K.cy
+        w, h = kf.camera.width, kf.camera.height
+        PO = P - kf.center
+        dist = np.linalg.norm(PO, axis=1)
+        ok = (z > 1e-9) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+        ok &= (dist >= 0.8 * pts.dmin[ids]) & (dist <= 1.2 * pts.dmax[ids])
+        ok &= (PO * pts.normal[ids]).sum(1) >= cfg.view_cos_min * dist
+        if not ok.any():
+            return 0
+        ids, u, v, zs, dist = ids[ok], u[ok], v[ok], zs[ok], dist[ok]
+        lvl = pts.predict_level(ids, dist, cfg.scale_factor, cfg.n_levels)
+        scales = cfg.scale_factor ** lvl.astype(np.float64)
+        q = MatchQuery(np.stack([u, v], 1), u - self.K.bf / zs, pts.desc[ids], cfg.fuse_radius * scales,
+                       lvl - 1, lvl + 1)
+        if getattr(kf, "_grid", None) is None:
+            kf._grid = KeypointGrid(kf.uv)
+        qi, ki, _ = search_by_projection(q, kf._grid, kf.octave, kf.desc, kf.ur, np.ones(len(kf.uv), bool),
+                                         cfg.match_th_low, None)
+        n_new = 0
+        for p, i in zip(ids[qi].tolist(), ki.tolist()):
+            if pts.bad[p] or kf.id in pts.obs[p]:
+                continue
+            cur = int(kf.mp[i])
+            if cur >= 0 and not pts.bad[cur]:
+                if len(pts.obs[cur]) > len(pts.obs[p]):
+                    m.replace_point(p, cur)
+                else:
+                    m.replace_point(cur, p)
+            else:
+                kf.mp[i] = p
+                pts.obs[p][kf.id] = i
+                n_new += 1
+        return n_new
+
+    def _search_in_neighbors(self, kf: KeyFrame) -> None:
+        """Fuse kf's points with its covisible keyframes' points, both ways (ORB-SLAM2 SearchInNeighbors)."""
+        m = self.map
+        nbrs = [m.keyframes[k] for k in kf.best_covisibles(self.cfg.fuse_neighbors) if not m.keyframes[k].bad]
+        if not nbrs:
+            return
+        cand = np.unique(np.concatenate([n.mp for n in nbrs]))
+        self._fuse(kf, cand[cand >= 0])
+        own = kf.mp[kf.mp >= 0]
+        for n in nbrs:
+            self._fuse(n, own)
+        m.update_connections(kf)
+
+    def _snapshot(self, kf: KeyFrame) -> tuple[BAProblem, list[int], np.ndarray, list[tuple[int, int]]] | None:
+        cfg = self.cfg
+        m = self.map
+        pts = m.points
+        local = [kf.id] + [k for k in kf.best_covisibles(cfg.ba_window - 1) if not m.keyframes[k].bad]
+        if len(local) < 2 and kf.id == 0:
+            return None
+        ids = np.unique(np.concatenate([m.keyframes[k].mp for k in local]))
+        ids = ids[ids >= 0]
+        ids = ids[~pts.bad[ids]]
+        if len(ids) == 0:
+            return None
+        if len(ids) > cfg.ba_max_points:
+            nobs = np.array([len(pts.obs[p]) for p in ids.tolist()])
+            ids = ids[np.argsort(-nobs, kind="stable")[: cfg.ba_max_points]]
+        local_set = set(local)
+        kf_rows: dict[int, int] = {k: i for i, k in enumerate(local)}
+        fixed_kfs: list[int] = []
+        o_kf, o_pt, o_idx = [], [], []
+        for j, p in enumerate(ids.tolist()):
+            for k, i in pts.obs[p].items():
+                if k not in kf_rows:
+                    if m.keyframes[k].bad:
+                        continue
+                    kf_rows[k] = len(kf_rows)
+                    fixed_kfs.append(k)
+                o_kf.append(kf_rows[k]); o_pt.append(j); o_idx.append(i)
+        if not o_kf:
+            return None
+        order = list(kf_rows)
+        kfs = [m.keyframes[k] for k in order]
+        o_kf = np.asarray(o_kf); o_pt = np.asarray(o_pt); o_idx = np.asarray(o_idx)
+        uv = np.empty((len(o_kf), 2)); ur = np.empty(len(o_kf)); lvl = np.empty(len(o_kf), np.int64)
+        for r, k in enumerate(kfs):
+            s = o_kf == r
+            uv[s] = k.uv[o_idx[s]]; ur[s] = k.ur[o_idx[s]]; lvl[s] = k.octave[o_idx[s]]
+        # points need a stereo observation or two observations to be determined
+        n_o = np.bincount(o_pt, minlength=len(ids))
+        n_s = np.bincount(o_pt, weights=(ur >= 0).astype(float), minlength=len(ids))
+        ok_pt = (n_s >= 1) | (n_o >= 2)
+        keep = ok_pt[o_pt]
+        remap = -np.ones(len(ids), np.int64)
+        remap[ok_pt] = np.arange(ok_pt.sum())
+        fixed = np.array([k not in local_set for k in order])
+        # the first keyframe of the map is held fixed (gauge)
+        for r, k in enumerate(order):
+            if k == 0 or (m.keyframes[k].segment != kf.segment and False):
+                fixed[r] = True
+        if fixed.sum() == 0:
+            # no outer keyframe: fix the oldest local one (gauge freedom)
+            fixed[int(np.argmin(order))] = True
+        prob = BAProblem(
+            K=self.K, poses=np.stack([k.T_wc for k in kfs]), fixed=fixed, points=pts.pos[ids[ok_pt]].copy(),
+            obs_kf=o_kf[keep], obs_pt=remap[o_pt[keep]], obs_uv=uv[keep], obs_ur=ur[keep],
+            obs_inv_sigma2=self.inv_sigma2[lvl[keep]], chi2_mono=cfg.chi2_mono, chi2_stereo=cfg.chi2_stereo,
+            iterations=cfg.ba_iterations,
+        )
+        obs_keys = list(zip(np.asarray(order)[o_kf[keep]].tolist(), o_idx[keep].tolist()))
+        return prob, order, ids[ok_pt], obs_keys
+
+    def _local_ba(self, kf: KeyFrame) -> None:
+        with self.map.lock:
+            snap = self._snapshot(kf)
+        if snap is None:
+            return
+        prob, order, pt_ids, obs_keys = snap
+        if self._pool is not None:
+            res: BAResult = self._pool.solve(prob)
+        else:
+            res = local_bundle_adjustment(prob)
+        self.n_ba += 1
+        m = self.map
+        pts = m.points
+        with m.lock:
+            for r, k in enumerate(order):
+                if not prob.fixed[r] and not m.keyframes[k].bad:
+                    m.keyframes[k].T_wc = res.poses[r]
+            alive = ~pts.bad[pt_ids]
+            pts.pos[pt_ids[alive]] = res.points[alive]
+            for o in np.flatnonzero(res.outlier).tolist():
+                k, i = obs_keys[o]
+                kfo = m.keyframes[k]
+                p = pt_ids[prob.obs_pt[o]]
+                if kfo.mp[i] == p:
+                    m.erase_observation(kfo, i)
+
+    def _cull_keyframes(self, kf: KeyFrame) -> None:
+        """ORB-SLAM2 KeyFrameCulling: a covisible keyframe whose close points are >= cull_kf_redundant
+        seen by >= 3 other keyframes at the same or finer scale is redundant."""
+        m = self.map
+        pts = m.points
+        for k in kf.best_covisibles(self.cfg.ba_window):
+            other = m.keyframes[k]
+            if other.bad or other.id == 0 or k == kf.id:
+                continue
+            idx = np.flatnonzero((other.mp >= 0) & (other.ur >= 0))
+            if len(idx) == 0:
+                continue
+            n_red = 0
+            n_all = 0
+            for i, p in zip(idx.tolist(), other.mp[idx].tolist()):
+                if pts.bad[p]:
+                    continue
+                n_all += 1
+                o = pts.obs[p]
+                if len(o) <= 3:
+                    continue
+                lvl = other.octave[i]
+                n = 0
+                for kk, ii in o.items():
+                    if kk != k and m.keyframes[kk].octave[ii] <= lvl + 1:
+                        n += 1
+                        if n >= 3:
+                            break
+                if n >= 3:
+                    n_red += 1
+            if n_all and n_red > self.cfg.cull_kf_redundant * n_all:
+                m.cull_keyframe(other)
+                self.n_kf_culled += 1

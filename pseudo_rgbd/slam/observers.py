@@ -1,0 +1,73 @@
+"""Adapters that feed SLAM output to the dense TSDF worker and the Rerun logger (SlamObserver hooks)."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from .system import SlamObserver
+
+log = logging.getLogger(__name__)
+
+
+class DenseObserver(SlamObserver):
+    """Keyframes (colour, depth, T_wc at the tracking resolution) -> DenseWorker; final BA poses at the end."""
+
+    def __init__(self, camera, out_dir: Path, driving: bool):
+        from ..dense.tsdf import DenseConfig
+        from ..dense.worker import DenseWorker
+
+        cfg = DenseConfig.driving() if driving else DenseConfig.indoor()
+        self.worker = DenseWorker(cfg, camera)
+        self.out_dir = Path(out_dir)
+        self.ids: set[int] = set()
+        self.result = None
+
+    def on_keyframe(self, kf) -> None:
+        if kf.image is not None and kf.depth_map is not None:
+            self.worker.add_keyframe(kf.id, kf.image, kf.depth_map, kf.T_wc)
+            self.ids.add(kf.id)
+
+    def on_finish(self, result) -> None:
+        final = {kf.id: kf.T_wc for kf in result.keyframes if kf.id in self.ids}
+        for k in self.ids - set(final):
+            self.worker.remove_keyframe(k)
+        if final:
+            self.worker.update_poses(final)
+        try:
+            self.result = self.worker.finish(self.out_dir)
+        except Exception as e:  # the sparse outputs must still be written
+            log.warning("dense map failed: %s", e)
+
+
+class RerunObserver(SlamObserver):
+    """Frames (pose, image, depth, tracked keypoints) and, at the end, trajectory / keyframes / map points."""
+
+    def __init__(self, mode: str, out_dir: Path, url: str | None):
+        from ..viz.rerun_logger import RerunLogger
+
+        self.logger = RerunLogger(mode=mode, out_dir=out_dir, url=url)
+
+    def on_frame(self, frame, T_wc, tracked_kps) -> None:
+        self.logger.log_frame(frame.id, frame.timestamp, T_wc, frame.camera, frame.image, frame.depth_map,
+                              tracked_kps, frame.tracked)
+
+    def on_finish(self, result) -> None:
+        self.logger.log_trajectory(result.poses)
+        self.logger.log_keyframes(result.kf_poses)
+        if len(result.points):
+            self.logger.log_map_points(result.points, result.colors)
+        self.logger.close()
+
+
+def make_observers(args, camera, out_dir: Path, driving: bool) -> list:
+    """Observers asked for on the command line (--no-dense, --rerun MODE)."""
+    obs: list = []
+    if not getattr(args, "no_dense", False):
+        obs.append(DenseObserver(camera, out_dir, driving))
+    mode = getattr(args, "rerun", "off")
+    if mode and mode != "off":
+        obs.append(RerunObserver(mode, out_dir, getattr(args, "rerun_url", None)))
+    return obs

@@ -1,0 +1,306 @@
+"""Optimisation: motion-only pose optimisation (vectorised numpy Gauss-Newton) and local bundle
+adjustment (GTSAM, Levenberg-Marquardt).
+
+Residuals (ORB-SLAM2 RGB-D, thesis eq. 3.10): an observation with close depth d is a virtual stereo
+measurement (u, v, uR = u - bf/d); its third row is an inverse-depth (disparity) residual scaled by
+bf, so bf sets how strongly the (predicted) depth is trusted against the 2D reprojection: a
+1/d error of e costs bf*e pixels. Observations without (close) depth are monocular (u, v).
+Information of a level-l keypoint: 1/sigma^2 with sigma^2 = scale_factor^(2l).
+GTSAM: GenericStereoFactor3D + Cal3_S2Stereo (baseline b = bf/fx) and GenericProjectionFactorCal3_S2,
+Huber-robustified; poses are gtsam.Pose3 camera-to-world (GTSAM's convention), points world.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry.transforms import so3_exp
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics of the undistorted tracking image and the virtual stereo bf (px * depth unit)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    bf: float
+
+
+def project_stereo(K: Intrinsics, Xc: np.ndarray) -> np.ndarray:
+    """(u, v, uR) (N,3) of camera points (N,3)."""
+    iz = 1.0 / Xc[:, 2]
+    u = K.fx * Xc[:, 0] * iz + K.cx
+    v = K.fy * Xc[:, 1] * iz + K.cy
+    return np.stack([u, v, u - K.bf * iz], 1)
+
+
+def residuals(K: Intrinsics, R_cw: np.ndarray, t_cw: np.ndarray, Xw: np.ndarray, uv: np.ndarray,
+              ur: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Residuals obs - proj (N,3) (third row 0 for monocular), camera points (N,3), stereo mask (N,)."""
+    Xc = Xw @ R_cw.T + t_cw
+    p = project_stereo(K, Xc)
+    st = ur >= 0
+    e = np.empty_like(p)
+    e[:, :2] = uv - p[:, :2]
+    e[:, 2] = np.where(st, ur - p[:, 2], 0.0)
+    return e, Xc, st
+
+
+def chi2_values(e: np.ndarray, inv_sigma2: np.ndarray) -> np.ndarray:
+    return (e * e).sum(1) * inv_sigma2
+
+
+@dataclass
+class PoseResult:
+    T_cw: np.ndarray
+    inlier: np.ndarray  # (N,) bool
+    n_inliers: int
+
+
+def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarray, ur: np.ndarray,
+                  inv_sigma2: np.ndarray, chi2_mono: float = 5.991, chi2_stereo: float = 7.815,
+                  rounds: int = 4, iters: int = 10) -> PoseResult:
+    """Motion-only BA with the points fixed (ORB-SLAM2 Optimizer::PoseOptimization), vectorised.
+
+    Each round: Gauss-Newton (Huber kernel with delta^2 = chi2 threshold, dropped in the last two
+    rounds) on the current inliers, then every observation is re-classified by its chi^2 against
+    the 95% threshold of its dof (2 mono, 3 stereo). Left perturbation T <- Exp(dt, dw) T.
+    """
+    R = T_cw0[:3, :3].copy()
+    t = T_cw0[:3, 3].copy()
+    n = len(Xw)
+    if n < 3:
+        return PoseResult(T_cw0.copy(), np.zeros(n, bool), 0)
+    st = ur >= 0
+    stf = st.astype(np.float64)
+    th = np.where(st, chi2_stereo, chi2_mono)
+    delta = np.sqrt(th)
+    obs = np.stack([uv[:, 0], uv[:, 1], np.where(st, ur, 0.0)], 1)
+    fx, fy, cx, cy, bf = K.fx, K.fy, K.cx, K.cy, K.bf
+    inlier = np.ones(n, bool)
+    J = np.zeros((n, 3, 6))
+
+    def proj(R, t):
+        Xc = Xw @ R.T + t
+        z = Xc[:, 2]
+        iz = 1.0 / np.where(np.abs(z) > 1e-9, z, 1e-9)
+        u = fx * Xc[:, 0] * iz + cx
+        v = fy * Xc[:, 1] * iz + cy
+        e = obs - np.stack([u, v, (u - bf * iz) * stf], 1)
+        return e, Xc, iz
+
+    for rnd in range(rounds):
+        robust = rnd < 2
+        for _ in range(iters):
+            e, Xc, iz = proj(R, t)
+            ok = inlier & (Xc[:, 2] > 1e-6)
+            if ok.sum() < 3:
+                break
+            w = np.where(ok, inv_sigma2, 0.0)
+            if robust:
+                s = np.sqrt(np.maximum((e * e).sum(1) * inv_sigma2, 1e-18))
+                w = np.where(s > delta, w * delta / s, w)
+            x, y = Xc[:, 0], Xc[:, 1]
+            xz, yz = x * iz, y * iz
+            # rows of d(u, v, uR)/d(dt, dw) for the left perturbation Xc' = Exp(dw) Xc + dt
+            a = fx * iz
+            J[:, 0, 0] = a
+            J[:, 0, 2] = -a * xz
+            J[:, 0, 3] = -fx * xz * yz
+            J[:, 0, 4] = fx * (1 + xz * xz)
+            J[:, 0, 5] = -fx * yz
+            b_ = fy * iz
+            J[:, 1, 1] = b_
+            J[:, 1, 2] = -b_ * yz
+            J[:, 1, 3] = -fy * (1 + yz * yz)
+            J[:, 1, 4] = fy * xz * yz
+            J[:, 1, 5] = fy * xz
+            # uR = u - bf/z: d(-bf/z)/dXc = (0, 0, bf/z^2)
+            c = bf * iz * iz
+            J[:, 2, :] = J[:, 0, :]
+            J[:, 2, 2] += c
+            J[:, 2, 3] += c * y
+            J[:, 2, 4] += -c * x
+            J[:, 2, :] *= stf[:, None]
+            Jf = J.reshape(-1, 6)
+            wf = np.repeat(w, 3)
+            Jw = Jf * wf[:, None]
+            H = Jw.T @ Jf
+            g = Jw.T @ e.reshape(-1)
+            H[np.diag_indices(6)] += 1e-9 + 1e-6 * np.diag(H)
+            try:
+                dx = np.linalg.solve(H, g)
+            except np.linalg.LinAlgError:
+                break
+            dR = so3_exp(dx[3:])
+            R = dR @ R
+            t = dR @ t + dx[:3]
+            if np.abs(dx).max() < 1e-6:
+                break
+        e, Xc, _ = proj(R, t)
+        c2 = (e * e).sum(1) * inv_sigma2
+        inlier = (c2 <= th) & (Xc[:, 2] > 0)
+        if inlier.sum() < 10:
+            break
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = t
+    return PoseResult(T, inlier, int(inlier.sum()))
+
+
+# ----------------------------------------------------------------------------- local BA (GTSAM)
+
+
+@dataclass
+class BAProblem:
+    """A local BA snapshot (picklable). poses: (K,4,4) T_wc; fixed (K,) bool; points (P,3) world;
+    observations: obs_kf (O,) row in poses, obs_pt (O,) row in points, obs_uv (O,2), obs_ur (O,)
+    (-1 = monocular), obs_inv_sigma2 (O,)."""
+
+    K: Intrinsics
+    poses: np.ndarray
+    fixed: np.ndarray
+    points: np.ndarray
+    obs_kf: np.ndarray
+    obs_pt: np.ndarray
+    obs_uv: np.ndarray
+    obs_ur: np.ndarray
+    obs_inv_sigma2: np.ndarray
+    chi2_mono: float = 5.991
+    chi2_stereo: float = 7.815
+    iterations: int = 10
+
+
+@dataclass
+class BAResult:
+    poses: np.ndarray  # (K,4,4) T_wc
+    points: np.ndarray  # (P,3)
+    outlier: np.ndarray  # (O,) bool: chi^2 over threshold or behind the camera after the optimisation
+    error_before: float
+    error_after: float
+
+
+def _stereo_noise(gtsam, sigma: float, delta: float):
+    base = gtsam.noiseModel.Isotropic.Sigma(3, sigma)
+    return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(delta), base)
+
+
+def _mono_noise(gtsam, sigma: float, delta: float):
+    base = gtsam.noiseModel.Isotropic.Sigma(2, sigma)
+    return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(delta), base)
+
+
+def stereo_factor(K: Intrinsics, uv, ur: float, level_sigma: float, pose_key: int, point_key: int,
+                  delta: float | None = None):
+    """GenericStereoFactor3D of one RGB-D observation (u, v, uR) (Huber when delta is given)."""
+    import gtsam
+
+    cal = gtsam.Cal3_S2Stereo(K.fx, K.fy, 0.0, K.cx, K.cy, K.bf / K.fx)
+    noise = (_stereo_noise(gtsam, level_sigma, delta) if delta else gtsam.noiseModel.Isotropic.Sigma(3, level_sigma))
+    return gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(float(uv[0]), float(ur), float(uv[1])), noise,
+                                       pose_key, point_key, cal)
+
+
+def projection_factor(K: Intrinsics, uv, level_sigma: float, pose_key: int, point_key: int,
+                      delta: float | None = None):
+    """GenericProjectionFactorCal3_S2 of one monocular observation (u, v)."""
+    import gtsam
+
+    cal = gtsam.Cal3_S2(K.fx, K.fy, 0.0, K.cx, K.cy)
+    noise = (_mono_noise(gtsam, level_sigma, delta) if delta else gtsam.noiseModel.Isotropic.Sigma(2, level_sigma))
+    return gtsam.GenericProjectionFactorCal3_S2(np.asarray(uv, dtype=np.float64).reshape(2), noise, pose_key,
+                                                point_key, cal)
+
+
+def _obs_chi2(p: BAProblem, poses: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    T_cw = np.linalg.inv(poses)
+    R = T_cw[p.obs_kf, :3, :3]
+    t = T_cw[p.obs_kf, :3, 3]
+    Xc = np.einsum("nij,nj->ni", R, points[p.obs_pt]) + t
+    z = Xc[:, 2]
+    zs = np.where(np.abs(z) > 1e-9, z, 1e-9)
+    u = p.K.fx * Xc[:, 0] / zs + p.K.cx
+    v = p.K.fy * Xc[:, 1] / zs + p.K.cy
+    st = p.obs_ur >= 0
+    e2 = (p.obs_uv[:, 0] - u) ** 2 + (p.obs_uv[:, 1] - v) ** 2
+    e2 = e2 + np.where(st, (p.obs_ur - (u - p.K.bf / zs)) ** 2, 0.0)
+    return e2 * p.obs_inv_sigma2, z
+
+
+_XK = ord("x") << 56  # gtsam.symbol("x", 0)
+_LK = ord("l") << 56  # gtsam.symbol("l", 0)
+
+
+def local_bundle_adjustment(p: BAProblem) -> BAResult:
+    """Levenberg-Marquardt over the free keyframe poses and all points of the problem (fixed poses held
+    by tight priors). Two passes as ORB-SLAM2: robust pass, drop chi^2 outliers, refine pass."""
+    import gtsam
+
+    X = lambda k: _XK + k  # noqa: E731  (== gtsam.symbol("x", k))
+    L = lambda j: _LK + j  # noqa: E731  (== gtsam.symbol("l", j))
+    cal_s = gtsam.Cal3_S2Stereo(p.K.fx, p.K.fy, 0.0, p.K.cx, p.K.cy, p.K.bf / p.K.fx)
+    cal_m = gtsam.Cal3_S2(p.K.fx, p.K.fy, 0.0, p.K.cx, p.K.cy)
+    sig = 1.0 / np.sqrt(p.obs_inv_sigma2)
+    d_s, d_m = float(np.sqrt(p.chi2_stereo)), float(np.sqrt(p.chi2_mono))
+    levels = np.unique(np.round(sig, 6))
+    noise_s = {s: _stereo_noise(gtsam, float(s), d_s) for s in levels}
+    noise_m = {s: _mono_noise(gtsam, float(s), d_m) for s in levels}
+    fixed_noise = gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)
+    chi2_0, _ = _obs_chi2(p, p.poses, p.points)
+    th = np.where(p.obs_ur >= 0, p.chi2_stereo, p.chi2_mono)
+
+    def build(active: np.ndarray):
+        g = gtsam.NonlinearFactorGraph()
+        kf, pt = (p.obs_kf + _XK).tolist(), (p.obs_pt + _LK).tolist()
+        u, v, ur = p.obs_uv[:, 0].tolist(), p.obs_uv[:, 1].tolist(), p.obs_ur.tolist()
+        sr = np.round(sig, 6).tolist()
+        for o in np.flatnonzero(active).tolist():
+            if ur[o] >= 0:
+                g.add(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(u[o], ur[o], v[o]), noise_s[sr[o]],
+                                                  kf[o], pt[o], cal_s))
+            else:
+                g.add(gtsam.GenericProjectionFactorCal3_S2(np.array([u[o], v[o]]), noise_m[sr[o]],
+                                                           kf[o], pt[o], cal_m))
+        for k in np.flatnonzero(p.fixed).tolist():
+            g.add(gtsam.PriorFactorPose3(X(k), gtsam.Pose3(p.poses[k]), fixed_noise))
+        return g
+
+    vals = gtsam.Values()
+    for k in range(len(p.poses)):
+        vals.insert(X(k), gtsam.Pose3(p.poses[k]))
+    for j in range(len(p.points)):
+        vals.insert(L(j), p.points[j])
+    # points without any observation would make the system singular: the caller sends only observed ones
+    prm = gtsam.LevenbergMarquardtParams()
+    prm.setMaxIterations(max(1, p.iterations // 2))
+    prm.setRelativeErrorTol(1e-4)
+    active = np.ones(len(p.obs_kf), bool)
+    g = build(active)
+    res = gtsam.LevenbergMarquardtOptimizer(g, vals, prm).optimize()
+    poses = np.stack([res.atPose3(X(k)).matrix() for k in range(len(p.poses))])
+    points = np.stack([res.atPoint3(L(j)) for j in range(len(p.points))]) if len(p.points) else p.points
+    chi2, z = _obs_chi2(p, poses, points)
+    active = (chi2 <= th) & (z > 0)
+    # a point left without observations keeps its position (its row is unconstrained otherwise)
+    seen = np.zeros(len(p.points), bool)
+    seen[p.obs_pt[active]] = True
+    if active.sum() > 0 and p.iterations > 1:
+        g2 = build(active)
+        vals2 = gtsam.Values()
+        for k in range(len(p.poses)):
+            vals2.insert(X(k), gtsam.Pose3(poses[k]))
+        keep_pts = np.flatnonzero(seen)
+        for j in keep_pts.tolist():
+            vals2.insert(L(j), points[j])
+        res2 = gtsam.LevenbergMarquardtOptimizer(g2, vals2, prm).optimize()
+        poses = np.stack([res2.atPose3(X(k)).matrix() for k in range(len(p.poses))])
+        points = points.copy()
+        for j in keep_pts.tolist():
+            points[j] = res2.atPoint3(L(j))
+    chi2, z = _obs_chi2(p, poses, points)
+    outlier = (chi2 > th) | (z <= 0)
+    return BAResult(poses, points, outlier, float(np.minimum(chi2_0, th).sum()), float(np.minimum(chi2, th).sum()))

@@ -1,0 +1,342 @@
+"""The Pseudo-RGBD SLAM system: depth + initial pose per frame -> tracking -> local mapping; outputs.
+
+Usage::
+
+    sys = System(camera, cfg, depth_source=SensorDepth(), motion=MotionModel(...), observers=[...])
+    result = sys.run(sequence)          # or: for fd in seq: sys.process(fd); result = sys.finish()
+
+Observers (dense TSDF, Rerun) get ``on_frame(frame, T_wc, tracked_kps)`` after every frame,
+``on_keyframe(kf)`` for every new keyframe (kf.image / kf.depth_map are set during the call), and
+``on_finish(result)`` once. A KeyboardInterrupt or an exception during ``run`` stops cleanly: the
+result holds everything computed so far (``result.interrupted``) and the exception is re-raised by
+the caller after writing outputs (see run_outputs.run_and_write).
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from ..camera import Camera
+from ..geometry.transforms import inv_T
+from ..io.frame import FrameData
+from .config import SlamConfig
+from .depth_source import DepthSource
+from .frame import Frame
+from .keyframe import KeyFrame
+from .local_mapping import LocalMapping
+from .map import Map
+from .motion_model import MotionModel, rigid
+from .optimizer import Intrinsics
+from .orb_extractor import OrbExtractor
+from .tracking import Tracker
+
+TIMING_KEYS = ("depth", "pose", "features", "tracking", "local_ba", "loop", "dense")
+
+
+class SlamObserver:
+    """Hooks for modules that consume SLAM output (no-ops by default)."""
+
+    def on_frame(self, frame: Frame, T_wc: np.ndarray, tracked_kps: np.ndarray) -> None: ...
+
+    def on_keyframe(self, kf: KeyFrame) -> None: ...
+
+    def on_finish(self, result: "SlamResult") -> None: ...
+
+
+@dataclass
+class FrameRecord:
+    """Per input frame: source index, timestamp, reference keyframe and pose relative to it, status."""
+
+    index: int
+    timestamp: float
+    ref_kf: int
+    T_ref_c: np.ndarray
+    tracked: bool
+    n_inliers: int
+
+
+@dataclass
+class SlamResult:
+    """Everything a run produced. poses: (N,4,4) T_wc per processed frame (after local BA)."""
+
+    stamps: np.ndarray
+    indices: np.ndarray
+    poses: np.ndarray
+    tracked: np.ndarray
+    lost_frames: list[int]
+    keyframes: list[KeyFrame]
+    kf_poses: np.ndarray
+    points: np.ndarray
+    colors: np.ndarray
+    relocalizations: int
+    loops: int
+    wall_s: float
+    timing_ms: dict
+    n_input_frames: int
+    interrupted: bool = False
+    stats: dict = field(default_factory=dict)
+
+
+@dataclass
+class _Prepared:
+    fd: FrameData
+    image: np.ndarray
+    depth: np.ndarray
+    feats: object
+    T_rel: np.ndarray | None
+    t_depth: float
+    t_pose: float
+    t_feat: float
+
+
+class _Raise:
+    def __init__(self, e: BaseException):
+        self.e = e
+
+
+_END = object()
+
+
+def _drain(q: "queue.Queue"):
+    while True:
+        item = q.get()
+        if item is _END:
+            return
+        if isinstance(item, _Raise):
+            raise item.e
+        yield item
+
+
+class System:
+    """Drives depth, motion prediction, feature extraction, tracking and local mapping."""
+
+    def __init__(self, camera: Camera, cfg: SlamConfig, depth_source: DepthSource,
+                 motion: MotionModel | None = None, observers: list | None = None, total_frames: int | None = None):
+        self.cfg = cfg
+        self.cam_in = camera
+        tw = cfg.tracking_width if cfg.tracking_width and cfg.tracking_width < camera.width else camera.width
+        th = int(round(camera.height * tw / camera.width)) if tw != camera.width else camera.height
+        self.cam = camera.scaled(tw, th) if tw != camera.width else camera
+        self.sx = tw / camera.width
+        self.size = (tw, th)
+        # bf is given at the native resolution; it scales with fx. Sensor depth may use its own bf.
+        bf = cfg.sensor_bf if (getattr(depth_source, "name", "") == "sensor" and cfg.sensor_bf > 0) else cfg.bf
+        self.bf = bf * self.sx
+        self.th_depth_m = cfg.th_depth * bf / camera.fx  # ThDepth * b: depth units
+        self.K = Intrinsics(self.cam.fx, self.cam.fy, self.cam.cx, self.cam.cy, self.bf)
+        self.depth = depth_source
+        self.motion = motion or MotionModel("constant_velocity")
+        self.observers = list(observers or [])
+        self.extractor = OrbExtractor.from_config(cfg)
+        self.map = Map()
+        self.local_mapping = LocalMapping(cfg, self.map, self.K)
+        self.tracker = Tracker(cfg, self.K, tw, th, self.map, self.local_mapping)
+        self.records: list[FrameRecord] = []
+        self.timing = {k: 0.0 for k in TIMING_KEYS}
+        self.total_frames = total_frames
+        self._prev_img: np.ndarray | None = None
+        self._t0 = time.perf_counter()
+        self._n = 0
+        self._finished: SlamResult | None = None
+        if self.cam.has_distortion:
+            self._maps = self.cam.undistort_maps()
+        else:
+            self._maps = None
+
+    # -------------------------------------------------------------------------------- per frame
+    def prepare(self, fd: FrameData, prev_image: np.ndarray | None) -> "_Prepared":
+        """Per-frame work that does not need the map: resize, depth, pose-net motion, ORB features.
+        Thread-safe with respect to tracking (run() does it one frame ahead in a reader thread)."""
+        cfg = self.cfg
+        t = time.perf_counter()
+        img = fd.image
+        if img.shape[1] != self.size[0]:
+            img = cv2.resize(img, self.size, interpolation=cv2.INTER_AREA)
+        D = self.depth(fd, self.size)
+        t_depth = time.perf_counter() - t
+        t = time.perf_counter()
+        T_rel = self.motion.relative_net(fd.image, prev_image)
+        t_pose = time.perf_counter() - t
+        t = time.perf_counter()
+        gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img
+        feats = self.extractor.extract(gray, self.cam)
+        t_feat = time.perf_counter() - t
+        return _Prepared(fd, img, D, feats, T_rel, t_depth, t_pose, t_feat)
+
+    def process(self, fd: FrameData) -> FrameRecord:
+        """Track one input frame (prepare + track); returns its record."""
+        prep = self.prepare(fd, self._prev_img)
+        self._prev_img = fd.image
+        return self.track(prep)
+
+    def track(self, prep: "_Prepared") -> FrameRecord:
+        """Track a prepared frame against the map; returns its record."""
+        if self.local_mapping.error is not None:
+            raise self.local_mapping.error
+        cfg = self.cfg
+        fd = prep.fd
+        self.timing["depth"] += prep.t_depth
+        self.timing["pose"] += prep.t_pose
+        self.timing["features"] += prep.t_feat
+        t = time.perf_counter()
+        tr = self.tracker
+        last = tr.last
+        if last is not None:
+            # the last frame's pose follows local BA through its reference keyframe (ORB-SLAM2 UpdateLastFrame)
+            rec = self.records[-1]
+            with self.map.lock:
+                last.T_wc = self.map.kf_pose(rec.ref_kf) @ rec.T_ref_c
+            T_rel = prep.T_rel if prep.T_rel is not None else self.motion.relative(None, None)
+            T_pred = rigid(last.T_wc @ T_rel)
+        else:
+            T_pred = fd.pose_gt.copy() if (fd.pose_gt is not None and cfg.init_from_gt) else np.eye(4)
+        f = Frame(self._n, fd.index, fd.timestamp, self.cam, prep.feats, prep.depth, self.bf, self.th_depth_m,
+                  cfg.min_depth, prep.image)
+        res = tr.track(f, T_pred)
+        if not res.tracked:
+            self.motion.reset()  # lost: no velocity to trust (ORB-SLAM2 clears it)
+        elif last is not None:
+            self.motion.update(last.T_wc, f.T_wc)
+        ref = tr.ref_kf
+        T_ref_c = rigid(inv_T(ref.T_wc) @ f.T_wc)
+        rec = FrameRecord(fd.index, fd.timestamp, ref.id, T_ref_c, res.tracked, res.n_inliers)
+        self.records.append(rec)
+        self.timing["tracking"] += time.perf_counter() - t
+
+        if self.observers:
+            t = time.perf_counter()
+            if res.new_keyframe is not None:
+                for o in self.observers:
+                    if hasattr(o, "on_keyframe"):
+                        o.on_keyframe(res.new_keyframe)
+            kps = f.uv[f.mp >= 0]
+            for o in self.observers:
+                if hasattr(o, "on_frame"):
+                    o.on_frame(f, f.T_wc, kps)
+            self.timing["dense"] += time.perf_counter() - t
+        if res.new_keyframe is not None:
+            res.new_keyframe.image = None
+            res.new_keyframe.depth_map = None
+        f.image = None
+        self._n += 1
+        return rec
+
+    # -------------------------------------------------------------------------------- run / finish
+    def run(self, sequence, progress: bool = True, prefetch: int = 2) -> SlamResult:
+        """Process every frame of a sequence; reading, depth, pose net and features of the next frames
+        run in a reader thread (``prefetch`` frames ahead; 0 = inline). On KeyboardInterrupt or an
+        exception: finish with what exists, attach the result to the exception (``exc.slam_result``)
+        and re-raise."""
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(sequence), unit="frame", desc="slam", dynamic_ncols=True)
+        stop = threading.Event()
+        reader = None
+        try:
+            if prefetch > 0:
+                q: queue.Queue = queue.Queue(maxsize=prefetch)
+                reader = threading.Thread(target=self._reader, args=(sequence, q, stop), name="slam-reader",
+                                          daemon=True)
+                reader.start()
+                items = _drain(q)
+            else:
+                items = self._inline(sequence)
+            for prep in items:
+                self.track(prep)
+                if bar is not None:
+                    bar.update(1)
+                    if self._n % 10 == 0:
+                        r = self.records[-1]
+                        bar.set_postfix(kf=len(self.map.keyframes), inl=r.n_inliers,
+                                        lost=sum(not x.tracked for x in self.records))
+        except BaseException as e:
+            stop.set()
+            if bar is not None:
+                bar.close()
+                bar = None
+            e.slam_result = self.finish(interrupted=True)  # type: ignore[attr-defined]
+            raise
+        finally:
+            stop.set()
+            if reader is not None:
+                reader.join(timeout=10)
+            if bar is not None:
+                bar.close()
+        return self.finish()
+
+    def _inline(self, sequence):
+        prev = None
+        for fd in sequence:
+            yield self.prepare(fd, prev)
+            prev = fd.image
+
+    def _reader(self, sequence, q: "queue.Queue", stop: threading.Event) -> None:
+        def put(item) -> bool:
+            while not stop.is_set():
+                try:
+                    q.put(item, timeout=0.05)
+                    return True
+                except queue.Full:
+                    continue
+            return False
+
+        try:
+            prev = None
+            for fd in sequence:
+                if stop.is_set():
+                    return
+                if not put(self.prepare(fd, prev)):
+                    return
+                prev = fd.image
+            put(_END)
+        except BaseException as e:  # includes a KeyboardInterrupt raised by the reader
+            put(_Raise(e))
+
+    def finish(self, interrupted: bool = False) -> SlamResult:
+        """Stop local mapping and collect the result (idempotent)."""
+        if self._finished is not None:
+            return self._finished
+        if interrupted:
+            self.local_mapping.abort()
+        else:
+            self.local_mapping.finish()
+        self.timing["local_ba"] = self.local_mapping.ba_time_s
+        wall = time.perf_counter() - self._t0
+        m = self.map
+        with m.lock:
+            poses = np.stack([m.kf_pose(r.ref_kf) @ r.T_ref_c for r in self.records]) if self.records \
+                else np.zeros((0, 4, 4))
+            kfs = sorted(m.good_keyframes(), key=lambda k: k.id)
+            kf_poses = np.stack([k.T_wc for k in kfs]) if kfs else np.zeros((0, 4, 4))
+            good = m.points.good_ids()
+            pts = m.points.pos[good].copy()
+            cols = m.points.color[good].copy()
+        n = max(len(self.records), 1)
+        timing_ms = {k: 1000.0 * v / n for k, v in self.timing.items()}
+        res = SlamResult(
+            stamps=np.array([r.timestamp for r in self.records], dtype=np.float64),
+            indices=np.array([r.index for r in self.records], dtype=np.int64),
+            poses=poses,
+            tracked=np.array([r.tracked for r in self.records], dtype=bool),
+            lost_frames=[r.index for r in self.records if not r.tracked],
+            keyframes=kfs, kf_poses=kf_poses, points=pts, colors=cols,
+            relocalizations=0, loops=0, wall_s=wall, timing_ms=timing_ms,
+            n_input_frames=self.total_frames if self.total_frames is not None else len(self.records),
+            interrupted=interrupted,
+            stats={"ba_runs": self.local_mapping.n_ba, "kf_culled": self.local_mapping.n_kf_culled,
+                   "points_culled": self.local_mapping.n_pt_culled, "segments": self.tracker.segment + 1,
+                   "tracking_size": list(self.size), "bf": self.bf, "th_depth": self.th_depth_m},
+        )
+        self._finished = res
+        for o in self.observers:
+            if hasattr(o, "on_finish"):
+                o.on_finish(res)
+        return res

@@ -1,0 +1,298 @@
+"""Tracking (ORB-SLAM2 Tracking for RGB-D): predicted pose -> matches from the last frame ->
+motion-only BA -> local-map projection -> motion-only BA -> quality test -> keyframe decision.
+
+All per-point work is vectorised; the map lock is held only while gathering snapshots and updating
+counters / inserting keyframes, never during matching or optimisation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry.transforms import inv_T
+from .config import SlamConfig
+from .frame import Frame
+from .keyframe import KeyFrame
+from .map import Map
+from .matcher import MatchQuery, search_by_projection
+from .optimizer import Intrinsics, optimize_pose
+
+
+@dataclass
+class TrackResult:
+    """Outcome for one frame: tracked flag, inliers (map points), whether a keyframe was inserted."""
+
+    tracked: bool
+    n_inliers: int
+    n_matches_last: int
+    new_keyframe: KeyFrame | None
+    reinitialised: bool
+
+
+class Tracker:
+    """Tracks frames against the map; creates keyframes (and their new points) in this thread."""
+
+    def __init__(self, cfg: SlamConfig, K: Intrinsics, width: int, height: int, slam_map: Map, local_mapping=None):
+        self.cfg = cfg
+        self.K = K
+        self.w, self.h = width, height
+        self.map = slam_map
+        self.local_mapping = local_mapping
+        self.scales = cfg.scale_factor ** np.arange(cfg.n_levels)
+        self.inv_sigma2 = 1.0 / self.scales**2
+        self.last: Frame | None = None
+        self.ref_kf: KeyFrame | None = None
+        self.last_kf_frame = -(10**9)
+        self.segment = 0
+        self.local_kfs: list[KeyFrame] = []
+        self.n_frames_lost_since_kf = 0
+
+    # ----------------------------------------------------------------------------------------- helpers
+    def _project(self, T_cw: np.ndarray, Xw: np.ndarray):
+        Xc = Xw @ T_cw[:3, :3].T + T_cw[:3, 3]
+        z = Xc[:, 2]
+        zs = np.where(z > 1e-9, z, 1e-9)
+        u = self.K.fx * Xc[:, 0] / zs + self.K.cx
+        v = self.K.fy * Xc[:, 1] / zs + self.K.cy
+        ur = u - self.K.bf / zs
+        inside = (z > 1e-9) & (u >= 0) & (u <= self.w - 1) & (v >= 0) & (v <= self.h - 1)
+        return np.stack([u, v], 1), ur, z, inside
+
+    def _optimize(self, f: Frame, Xw: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Motion-only BA of f over keypoints sel with world points Xw[sel]; returns (T_cw, inlier mask over sel)."""
+        r = optimize_pose(self.K, f.T_cw, Xw[sel], f.uv[sel], f.ur[sel], self.inv_sigma2[f.octave[sel]],
+                          self.cfg.chi2_mono, self.cfg.chi2_stereo, self.cfg.pose_opt_rounds, self.cfg.pose_opt_iters)
+        return r.T_cw, r.inlier
+
+    # ----------------------------------------------------------------------------------------- init
+    def initialise(self, f: Frame, T_wc: np.ndarray) -> KeyFrame:
+        """Start a (new) map segment from the frame's depth at pose T_wc (no baseline needed)."""
+        f.T_wc = T_wc.copy()
+        f.mp[:] = -1
+        with self.map.lock:
+            kf = self._create_keyframe(f, init=True)
+        self.last_kf_frame = f.id
+        return kf
+
+    # ----------------------------------------------------------------------------------------- track
+    def track(self, f: Frame, T_wc_pred: np.ndarray) -> TrackResult:
+        cfg = self.cfg
+        if self.ref_kf is None:
+            kf = self.initialise(f, T_wc_pred)
+            f.tracked = True
+            self.last = f
+            return TrackResult(True, int((f.mp >= 0).sum()), 0, kf, False)
+
+        f.T_wc = T_wc_pred.copy()
+        Xw_match = np.full((len(f), 3), np.nan)
+        # 1) matches from the last frame (its map points and temporary points from its depth)
+        n_last = self._match_last_frame(f, Xw_match, cfg.search_radius_last)
+        if n_last < cfg.min_matches_last:
+            f.mp[:] = -1
+            Xw_match[:] = np.nan
+            n_last = self._match_last_frame(f, Xw_match, 2 * cfg.search_radius_last)
+        if n_last >= 3:
+            sel = np.flatnonzero(np.isfinite(Xw_match[:, 0]))
+            T_cw, inl = self._optimize(f, Xw_match, sel)
+            if inl.sum() >= 10:
+                f.T_wc = inv_T(T_cw)
+                out = sel[~inl]
+                f.mp[out] = -1
+                Xw_match[out] = np.nan
+        # 2) local map
+        n_inl = self._track_local_map(f, Xw_match)
+        tracked = n_inl >= cfg.min_inliers
+        f.tracked = tracked
+        new_kf = None
+        reinit = False
+        if tracked:
+            if self._need_keyframe(f, n_inl):
+                with self.map.lock:
+                    new_kf = self._create_keyframe(f)
+                self.last_kf_frame = f.id
+        else:
+            # lost: start a new map segment at the predicted pose so the run goes on
+            self.segment += 1
+            new_kf = self.initialise(f, T_wc_pred)
+            reinit = True
+        self.last = f
+        self._last_Xw = Xw_match
+        return TrackResult(tracked, n_inl, n_last, new_kf, reinit)
+
+    def _match_last_frame(self, f: Frame, Xw_match: np.ndarray, radius: float) -> int:
+        last = self.last
+        pts = self.map.points
+        with self.map.lock:
+            has_mp = (last.mp >= 0) & ~last.outlier
+            has_mp[has_mp] = ~pts.bad[last.mp[has_mp]]
+            Xw = np.full((len(last), 3), np.nan)
+            Xw[has_mp] = pts.pos[last.mp[has_mp]]
+        # temporary points from the last frame's close depth (ORB-SLAM2 UpdateLastFrame)
+        tmp = ~has_mp & last.close
+        if tmp.any():
+            Xw[tmp] = last.unproject(np.flatnonzero(tmp))
+        qidx = np.flatnonzero(has_mp | tmp)
+        if len(qidx) == 0:
+            return 0
+        uv, ur, z, inside = self._project(f.T_cw, Xw[qidx])
+        qidx, uv, ur = qidx[inside], uv[inside], ur[inside]
+        lvl = last.octave[qidx]
+        q = MatchQuery(uv, ur, last.desc[qidx], radius * self.scales[lvl], lvl - 1, lvl + 1, last.angle[qidx])
+        free = f.mp < 0
+        qi, ki, _ = search_by_projection(q, f.grid, f.octave, f.desc, f.ur, free, self.cfg.match_th_high,
+                                         self.cfg.match_ratio_last if self.cfg.match_ratio_last < 1 else None, f.angle, self.cfg.orientation_check)
+        src = qidx[qi]
+        f.mp[ki] = np.where(has_mp[src], last.mp[src], -1)
+        Xw_match[ki] = Xw[src]
+        return len(ki)
+
+    def _update_local_keyframes(self, f: Frame) -> None:
+        """Local keyframes: those seeing the frame's map points, plus their best covisibles (ORB-SLAM2)."""
+        kfs = self.map.keyframes
+        counts: dict[int, int] = {}
+        obs = self.map.points.obs
+        ids = f.mp[f.mp >= 0]
+        for p in ids.tolist():
+            for k in obs[p]:
+                counts[k] = counts.get(k, 0) + 1
+        counts = {k: c for k, c in counts.items() if not kfs[k].bad}
+        if not counts:
+            if self.ref_kf is not None and not self.ref_kf.bad:
+                counts = {self.ref_kf.id: 1}
+            else:
+                self.local_kfs = []
+                return
+        order = sorted(counts, key=lambda k: -counts[k])
+        sel: list[int] = list(order[: self.cfg.max_local_keyframes])
+        seen = set(sel)
+        for k in list(sel):
+            if len(sel) >= self.cfg.max_local_keyframes:
+                break
+            for n in kfs[k].best_covisibles(self.cfg.local_kf_neighbors):
+                if n not in seen and not kfs[n].bad:
+                    seen.add(n)
+                    sel.append(n)
+                    break
+        self.local_kfs = [kfs[k] for k in sel]
+        self.ref_kf = kfs[order[0]]
+
+    def _track_local_map(self, f: Frame, Xw_match: np.ndarray) -> int:
+        cfg = self.cfg
+        pts = self.map.points
+        with self.map.lock:
+            self._update_local_keyframes(f)
+            if self.local_kfs:
+                cand = np.unique(np.concatenate([kf.mp for kf in self.local_kfs]))
+                cand = cand[cand >= 0]
+                cand = cand[~pts.bad[cand]]
+            else:
+                cand = np.zeros(0, np.int64)
+            matched = f.mp[f.mp >= 0]
+            cand = cand[~np.isin(cand, matched)]
+            P = pts.pos[cand]
+            D = pts.desc[cand]
+            N = pts.normal[cand]
+            dmin, dmax = pts.dmin[cand], pts.dmax[cand]
+        if len(cand):
+            T_cw = f.T_cw
+            uv, ur, z, inside = self._project(T_cw, P)
+            Ow = f.T_wc[:3, 3]
+            PO = P - Ow
+            dist = np.linalg.norm(PO, axis=1)
+            ok = inside & (dist >= 0.8 * dmin) & (dist <= 1.2 * dmax)
+            vcos = (PO * N).sum(1) / np.maximum(dist, 1e-12)
+            ok &= vcos >= cfg.view_cos_min
+            vis = cand[ok]
+            with self.map.lock:
+                pts.visible[vis] += 1
+            uv, ur, vcos, dist = uv[ok], ur[ok], vcos[ok], dist[ok]
+            lvl = np.clip(np.ceil(np.log(np.maximum(dmax[ok] / np.maximum(dist, 1e-12), 1e-12))
+                                  / np.log(cfg.scale_factor)), 0, cfg.n_levels - 1).astype(np.int64)
+            rad = cfg.search_radius_local * np.where(vcos > 0.998, 2.5, 4.0) * self.scales[lvl]
+            q = MatchQuery(uv, ur, D[ok], rad, lvl - 1, lvl)
+            free = f.mp < 0
+            qi, ki, _ = search_by_projection(q, f.grid, f.octave, f.desc, f.ur, free, cfg.match_th_high,
+                                             cfg.match_ratio)
+            f.mp[ki] = vis[qi]
+            Xw_match[ki] = P[ok][qi]
+        sel = np.flatnonzero(np.isfinite(Xw_match[:, 0]))
+        if len(sel) < 3:
+            return 0
+        T_cw, inl = self._optimize(f, Xw_match, sel)
+        f.outlier[:] = False
+        f.outlier[sel[~inl]] = True
+        n_map_inl = int(((f.mp[sel] >= 0) & inl).sum())
+        if n_map_inl >= cfg.min_inliers:
+            f.T_wc = inv_T(T_cw)
+        good = sel[inl & (f.mp[sel] >= 0)]
+        with self.map.lock:
+            pts.found[f.mp[good]] += 1
+        # outliers leave the frame
+        out = sel[~inl]
+        f.mp[out] = -1
+        Xw_match[out] = np.nan
+        f.outlier[:] = False
+        return n_map_inl
+
+    # ----------------------------------------------------------------------------------------- keyframes
+    def _need_keyframe(self, f: Frame, n_inl: int) -> bool:
+        cfg = self.cfg
+        lm = self.local_mapping
+        idle = lm is None or lm.idle
+        queue = 0 if lm is None else lm.queue_len
+        n_kfs = len(self.map.keyframes)
+        # ORB-SLAM2 counts an RGB-D observation twice: nMinObs 3 (2 early) = 2 (1) keyframes
+        min_obs = 2 if n_kfs > 2 else 1
+        with self.map.lock:
+            ref = self.ref_kf
+            n_ref = ref.tracked_points(self.map.points, min_obs) if ref is not None else 0
+        tracked_close = int((f.close & (f.mp >= 0)).sum())
+        untracked_close = int((f.close & (f.mp < 0)).sum())
+        need_close = tracked_close < cfg.kf_close_tracked and untracked_close > cfg.kf_close_untracked
+        ratio = cfg.kf_ref_ratio if n_kfs >= 2 else 0.4
+        gap = f.id - self.last_kf_frame
+        c1a = gap >= cfg.kf_max_frames
+        c1b = gap >= cfg.kf_min_frames and (idle or gap >= cfg.kf_busy_frames)
+        c1c = n_inl < 0.25 * n_ref or need_close
+        c2 = (n_inl < n_ref * ratio or need_close) and n_inl > 15
+        if not ((c1a or c1b or c1c) and c2):
+            return False
+        return idle or queue < 3
+
+    def _create_keyframe(self, f: Frame, init: bool = False) -> KeyFrame:
+        """Insert f as keyframe (caller holds the lock): observations of its matches + new points from depth."""
+        cfg = self.cfg
+        m = self.map
+        pts = m.points
+        valid = f.mp >= 0
+        valid[valid] = ~pts.bad[f.mp[valid]]
+        f.mp[~valid] = -1
+        kf = KeyFrame(m.new_kf_id(), f)
+        kf.segment = self.segment
+        # new points: close depths without a map point; at least kf_min_new_points closest ones
+        free = (kf.mp < 0) & (f.depth_kp > 0)
+        if init:
+            new = np.flatnonzero(free)
+        else:
+            new = np.flatnonzero(free & f.close)
+            if len(new) < cfg.kf_min_new_points:
+                far = np.flatnonzero(free & ~f.close)
+                far = far[np.argsort(f.depth_kp[far])][: cfg.kf_min_new_points - len(new)]
+                new = np.concatenate([new, far])
+        if len(new):
+            Xw = f.unproject(new)
+            d = Xw - kf.center
+            dist = np.linalg.norm(d, axis=1)
+            ids = pts.add(Xw, f.desc[new], d / np.maximum(dist, 1e-12)[:, None], dist, f.octave[new],
+                          cfg.scale_factor, cfg.n_levels, kf.id, f.colors(new))
+            kf.mp[new] = ids
+            f.mp[new] = ids
+        m.keyframes[kf.id] = kf
+        m.add_observation(kf, np.flatnonzero(kf.mp >= 0))
+        m.update_connections(kf)
+        self.ref_kf = kf
+        if self.local_mapping is not None:
+            self.local_mapping.insert(kf)
+        return kf

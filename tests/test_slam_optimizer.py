@@ -1,0 +1,84 @@
+"""Motion-only pose optimisation (numpy Gauss-Newton) and local BA (GTSAM) on exact synthetic data."""
+
+import numpy as np
+
+from pseudo_rgbd.geometry.transforms import inv_T, make_T, rotation_angle, so3_exp
+from pseudo_rgbd.slam.optimizer import BAProblem, Intrinsics, local_bundle_adjustment, optimize_pose, project_stereo
+
+K = Intrinsics(fx=500.0, fy=500.0, cx=320.0, cy=240.0, bf=40.0)
+
+
+def _scene(rng, n=300):
+    return rng.uniform([-2.0, -1.5, 2.0], [2.0, 1.5, 6.0], (n, 3))
+
+
+def _observe(T_cw, Xw, mono_every=3):
+    p = project_stereo(K, Xw @ T_cw[:3, :3].T + T_cw[:3, 3])
+    ur = p[:, 2].copy()
+    ur[::mono_every] = -1.0
+    return p[:, :2].copy(), ur
+
+
+def _pose_err(A, B):
+    D = inv_T(A) @ B
+    return np.linalg.norm(D[:3, 3]), rotation_angle(D[:3, :3])
+
+
+def test_motion_only_recovers_perturbed_pose():
+    rng = np.random.default_rng(0)
+    Xw = _scene(rng)
+    T = make_T(so3_exp([0.05, -0.02, 0.1]), [0.1, -0.05, 0.2])
+    uv, ur = _observe(T, Xw)
+    T0 = make_T(so3_exp([0.03, 0.02, -0.02]), [0.05, 0.05, -0.1]) @ T
+    r = optimize_pose(K, T0, Xw, uv, ur, np.ones(len(Xw)))
+    dt, dr = _pose_err(r.T_cw, T)
+    assert dt < 1e-8 and dr < 1e-6
+    assert r.n_inliers == len(Xw)
+
+
+def test_motion_only_rejects_injected_outliers_by_chi2():
+    rng = np.random.default_rng(1)
+    Xw = _scene(rng, 400)
+    T = make_T(so3_exp([-0.04, 0.03, 0.02]), [-0.1, 0.02, 0.15])
+    uv, ur = _observe(T, Xw)
+    uv += rng.normal(0, 0.5, uv.shape)  # pixel noise, sigma 0.5 px
+    bad = rng.choice(len(Xw), 80, replace=False)
+    uv[bad] += rng.uniform(15, 40, (80, 2)) * rng.choice([-1, 1], (80, 2))
+    T0 = make_T(so3_exp([0.02, -0.01, 0.01]), [0.03, -0.02, 0.05]) @ T
+    r = optimize_pose(K, T0, Xw, uv, ur, np.ones(len(Xw)))
+    dt, dr = _pose_err(r.T_cw, T)
+    assert dt < 0.01 and np.degrees(dr) < 0.1
+    assert not r.inlier[bad].any()  # every injected outlier rejected
+    good = np.setdiff1d(np.arange(len(Xw)), bad)
+    assert r.inlier[good].mean() > 0.9  # chi^2 at 95% keeps most inliers
+
+
+def test_local_ba_reduces_error_of_perturbed_keyframes_and_points():
+    rng = np.random.default_rng(2)
+    Xw = rng.uniform([-3, -2, 4], [3, 2, 8], (250, 3))
+    n_kf = 6
+    poses = np.stack([make_T(so3_exp([0, 0.03 * k, 0]), [0.15 * k, 0.02 * k, 0.05 * k]) for k in range(n_kf)])
+    o_kf, o_pt, o_uv, o_ur = [], [], [], []
+    for k in range(n_kf):
+        T_cw = inv_T(poses[k])
+        p = project_stereo(K, Xw @ T_cw[:3, :3].T + T_cw[:3, 3])
+        for j in range(len(Xw)):
+            o_kf.append(k); o_pt.append(j); o_uv.append(p[j, :2]); o_ur.append(p[j, 2] if j % 2 else -1.0)
+    o_uv = np.array(o_uv) + rng.normal(0, 0.3, (len(o_uv), 2))
+    noisy_poses = poses.copy()
+    for k in range(2, n_kf):  # keyframes 0, 1 fixed (the outer window)
+        noisy_poses[k] = noisy_poses[k] @ make_T(so3_exp(rng.normal(0, 0.01, 3)), rng.normal(0, 0.03, 3))
+    noisy_pts = Xw + rng.normal(0, 0.05, Xw.shape)
+    fixed = np.array([True, True] + [False] * (n_kf - 2))
+    prob = BAProblem(K, noisy_poses, fixed, noisy_pts, np.array(o_kf), np.array(o_pt), o_uv, np.array(o_ur),
+                     np.ones(len(o_kf)))
+    res = local_bundle_adjustment(prob)
+    before = [_pose_err(noisy_poses[k], poses[k])[0] for k in range(2, n_kf)]
+    after = [_pose_err(res.poses[k], poses[k])[0] for k in range(2, n_kf)]
+    assert max(after) < 0.2 * min(before)
+    assert max(after) < 0.005
+    assert np.allclose(res.poses[:2], poses[:2], atol=1e-6)  # fixed keyframes stay
+    e_pts_before = np.linalg.norm(noisy_pts - Xw, axis=1).mean()
+    e_pts_after = np.linalg.norm(res.points - Xw, axis=1).mean()
+    assert e_pts_after < 0.5 * e_pts_before  # limited by the 0.3 px noise (depth from a 40 px*m baseline)
+    assert res.error_after < res.error_before

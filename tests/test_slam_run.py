@@ -1,0 +1,85 @@
+"""`pseudo-rgbd run`: every output with one pose per input frame; Ctrl-C still writes what was computed."""
+
+import json
+
+import numpy as np
+import pytest
+
+from pseudo_rgbd.cli.main import main
+from pseudo_rgbd.io.trajectory import read_kitti, read_tum
+
+synth = pytest.importorskip("pseudo_rgbd.synth")
+
+
+class _Interrupting:
+    """A sequence whose reader raises KeyboardInterrupt (as Ctrl-C) after ``stop`` frames."""
+
+    def __init__(self, seq, stop):
+        self.seq, self.stop, self.camera = seq, stop, seq.camera
+
+    def __len__(self):
+        return len(self.seq)
+
+    def __iter__(self):
+        for k, fd in enumerate(self.seq):
+            if k == self.stop:
+                raise KeyboardInterrupt
+            yield fd
+
+    def __getitem__(self, k):
+        return self.seq[k]
+
+    def gt_poses(self):
+        return self.seq.gt_poses()
+
+
+@pytest.fixture
+def room():
+    return synth.generate("room", 300, 320, 240).select("0:24")
+
+
+def _patch(monkeypatch, seq):
+    import pseudo_rgbd.io.sequences as sequences
+
+    monkeypatch.setattr(sequences, "open_sequence", lambda path, frames=None, calib=None: seq)
+
+
+def test_run_writes_all_outputs(room, tmp_path, monkeypatch):
+    _patch(monkeypatch, room)
+    out = tmp_path / "run"
+    assert main(["run", "synthetic-room", "--depth", "sensor", "--out", str(out), "--no-progress", "--no-dense"]) == 0
+    for name in ("trajectory.tum", "trajectory.kitti", "keyframes.tum", "map_points.ply", "run.json"):
+        assert (out / name).is_file(), name
+    tum = read_tum(out / "trajectory.tum")
+    assert len(tum) == 24
+    assert np.allclose(tum.stamps, [room.timestamp(i) for i in range(24)])
+    assert len(read_kitti(out / "trajectory.kitti")) == 24
+    info = json.loads((out / "run.json").read_text())
+    for k in ("frames", "tracked", "lost_frames", "keyframes", "map_points", "loops", "relocalizations",
+              "wall_s", "fps", "timing_ms"):
+        assert k in info
+    assert set(info["timing_ms"]) == {"depth", "pose", "features", "tracking", "local_ba", "loop", "dense"}
+    assert info["frames"] == 24 and info["tracked"] + len(info["lost_frames"]) == 24
+    kf = read_tum(out / "keyframes.tum")
+    assert len(kf) == info["keyframes"] >= 1
+    ply = (out / "map_points.ply").read_text().splitlines()
+    n = int([ln for ln in ply if ln.startswith("element vertex")][0].split()[-1])
+    assert n == info["map_points"] > 100
+    # estimated poses follow the ground truth (exact depth)
+    gt = room.gt_poses()
+    rel_est = np.linalg.inv(tum.poses[0]) @ tum.poses[-1]
+    rel_gt = np.linalg.inv(gt[0]) @ gt[-1]
+    assert np.linalg.norm(rel_est[:3, 3] - rel_gt[:3, 3]) < 0.02
+
+
+def test_ctrl_c_still_writes_trajectory_so_far(room, tmp_path, monkeypatch):
+    _patch(monkeypatch, _Interrupting(room, 10))
+    out = tmp_path / "run"
+    assert main(["run", "synthetic-room", "--depth", "sensor", "--out", str(out), "--no-progress", "--no-dense"]) == 130
+    tum = read_tum(out / "trajectory.tum")
+    assert len(tum) == 10
+    assert np.allclose(tum.stamps, [room.timestamp(i) for i in range(10)])
+    info = json.loads((out / "run.json").read_text())
+    assert info["interrupted"] and info["frames"] == 10
+    assert info["frames_without_pose"]["count"] == 14
+    assert (out / "map_points.ply").is_file() and (out / "keyframes.tum").is_file()

@@ -1,0 +1,42 @@
+"""Tracking a short synthetic room sequence with exact depth: every frame tracked, small ATE."""
+
+import numpy as np
+import pytest
+
+from pseudo_rgbd.geometry.transforms import umeyama
+from pseudo_rgbd.slam.config import SlamConfig, default_config_path
+from pseudo_rgbd.slam.depth_source import SensorDepth
+from pseudo_rgbd.slam.system import System
+
+synth = pytest.importorskip("pseudo_rgbd.synth")
+
+
+def _ate(P, G):
+    R, t, _ = umeyama(P, G, with_scale=False)
+    return float(np.sqrt((np.linalg.norm(P @ R.T + t - G, axis=1) ** 2).mean()))
+
+
+def test_tracks_synthetic_room_with_exact_depth():
+    # first 60 frames of the 300-frame handheld loop (1.4 deg and 2.5 cm per frame), 320x240
+    seq = synth.generate("room", 300, 320, 240).select("0:60")
+    cfg = SlamConfig.from_yaml(default_config_path("tum")).replace(local_mapping_thread=False, ba_process=False)
+    system = System(seq.camera, cfg, SensorDepth())
+    res = system.run(seq, progress=False)
+    gt = seq.gt_poses()
+    assert len(res.poses) == 60
+    assert res.tracked.all(), f"lost frames {res.lost_frames}"
+    assert len(res.keyframes) >= 2 and res.stats["ba_runs"] >= 1
+    path = np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1).sum()
+    ate = _ate(res.poses[:, :3, 3], gt[:, :3, 3])
+    assert ate < 0.01 * path, (ate, path)  # < 1% of the path length (~1.5 m)
+    assert ate < 0.01
+    # map points lie on the rendered surfaces: reproject into frame 0 and compare with its exact depth
+    T0 = gt[0] @ np.linalg.inv(res.poses[0])  # estimate world -> gt world (estimate starts at identity)
+    Xg = res.points @ T0[:3, :3].T + T0[:3, 3]
+    Tc = np.linalg.inv(gt[0])
+    Xc = Xg @ Tc[:3, :3].T + Tc[:3, 3]
+    uv, z = seq.camera.project(Xc)
+    ok = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] <= 319) & (uv[:, 1] >= 0) & (uv[:, 1] <= 239)
+    D = seq[0].depth
+    dz = np.abs(D[np.rint(uv[ok, 1]).astype(int), np.rint(uv[ok, 0]).astype(int)] - z[ok])
+    assert ok.sum() > 200 and np.median(dz) < 0.02
