@@ -9,8 +9,8 @@ init_from_gt: false        # start at the first ground-truth pose instead of the
 # extra residual uR = u - bf/d, i.e. an inverse-depth error scaled by bf: a larger bf trusts the (predicted)
 # depth more against the 2D reprojection; a smaller bf makes tracking closer to monocular.
 bf: 40.0
-sensor_bf: 120.0           # bf with --depth sensor (metric sensor depth: implied depth sigma d^2/bf px, ~3x more trust than bf;
-                           # bf 40 let local BA drift on the synthetic room, 120 did not)
+sensor_bf: 1200.0          # bf with --depth sensor: depth sigma d^2/bf per px (0.75 cm at 3 m); metric sensor depth
+                           # pins local BA (synthetic room 300: ATE 0.57 m at 120 -> 0.024 m; 7-Scenes unchanged)
 th_depth: 40.0             # close/far split: depth > th_depth*bf/fx is "far" (monocular observation only)
 min_depth: 0.05            # depths below this are invalid
 depth_scale: 1.0           # multiplies the source depth and pose-net translation (1 = the network's scale)

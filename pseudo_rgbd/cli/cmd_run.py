@@ -28,7 +28,7 @@ def register(subparsers) -> None:
                                                    "else configs/slam/tum.yaml)")
     p.add_argument("--motion", choices=("pose_net", "constant_velocity"), default=None,
                    help="initial pose of each frame (default: from the config)")
-    p.add_argument("--no-loop", action="store_true", help="disable loop closing")
+    p.add_argument("--no-loop", action="store_true", help="disable loop detection / correction (relocalisation stays on)")
     p.add_argument("--no-dense", action="store_true", help="disable the dense TSDF map (mesh.ply, dense_points.ply)")
     p.add_argument("--rerun", choices=("off", "save", "spawn", "serve", "connect"), default="off",
                    help="Rerun visualisation (default off)")
@@ -81,14 +81,14 @@ def run(args) -> int:
     motion = MotionModel(cfg.motion_model, model, cfg.depth_scale)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    system = System(seq.camera, cfg, depth, motion, total_frames=len(seq))
+    system = System(seq.camera, cfg, depth, motion, total_frames=len(seq), loop_closing=not args.no_loop)
     from ..slam.observers import make_observers
 
     system.observers.extend(make_observers(args, system.cam, out, kitti))
     gt_poses = seq.gt_poses() if hasattr(seq, "gt_poses") else None
     extra = {"input": str(args.input), "config": str(cfg_path), "depth": args.depth,
              "model": str(model_dir) if model is not None else None, "motion_model": motion.kind,
-             "loop_closing": False if args.no_loop else "not available"}
+             "loop_closing": not args.no_loop}
 
     try:
         res = system.run(seq, progress=not args.no_progress)

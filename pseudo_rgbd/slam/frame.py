@@ -14,8 +14,8 @@ class Frame:
     """One frame at the tracking resolution.
 
     uv: undistorted keypoints (N,2) px; octave (N,); desc (N,32); depth_kp (N,) z-depth (0 = none);
-    ur (N,): virtual right coordinate u - bf/z for close points (z <= th_depth), -1 otherwise (far or
-    no depth: monocular). mp (N,) matched map point id or -1; outlier (N,) from the last pose optimisation.
+    ur (N,): virtual right coordinate u - bf/z for close points (z <= th_depth), NaN otherwise (far or
+    no depth: monocular; u - bf/z may be negative near the left edge, so no sign sentinel). mp (N,) matched map point id or -1; outlier (N,) from the last pose optimisation.
     T_wc: camera-to-world estimate or None.
     """
 
@@ -44,7 +44,7 @@ class Frame:
             d = np.zeros(n)
         self.depth_kp = d
         self.close = (d > 0) & (d <= th_depth_m)
-        self.ur = np.where(self.close, self.uv[:, 0] - bf / np.where(d > 0, d, 1.0), -1.0)
+        self.ur = np.where(self.close, self.uv[:, 0] - bf / np.where(d > 0, d, 1.0), np.nan)
         self.mp = np.full(n, -1, np.int64)
         self.outlier = np.zeros(n, bool)
         self.T_wc: np.ndarray | None = None

@@ -43,6 +43,7 @@ class LocalMapping:
         self.n_kf_culled = 0
         self.n_pt_culled = 0
         self.error: BaseException | None = None
+        self.closer = None  # loop closer (LoopCloser): gets processed keyframes, is told about culled ones
         if cfg.local_mapping and cfg.ba_process:
             from .ba_worker import BAWorker
 
@@ -62,6 +63,8 @@ class LocalMapping:
 
     def insert(self, kf: KeyFrame) -> None:
         if not self.cfg.local_mapping:
+            if self.closer is not None:
+                self.closer.insert(kf)
             return
         if self.threaded:
             self._q.put(kf)
@@ -118,14 +121,17 @@ class LocalMapping:
                 if self.cfg.fuse_neighbors > 0 and not kf.bad:
                     self._search_in_neighbors(kf)
         last = kfs[-1]
-        if last.bad:
-            return
-        t0 = time.perf_counter()
-        self._local_ba(last)
-        self.ba_time_s += time.perf_counter() - t0
-        if self.cfg.cull_kf:
-            with self.map.lock:
-                self._cull_keyframes(last)
+        if not last.bad:
+            t0 = time.perf_counter()
+            self._local_ba(last)
+            self.ba_time_s += time.perf_counter() - t0
+            if self.cfg.cull_kf:
+                with self.map.lock:
+                    self._cull_keyframes(last)
+        if self.closer is not None:
+            for kf in kfs:
+                if not kf.bad:
+                    self.closer.insert(kf)
 
     def _process_keyframe(self, kf: KeyFrame) -> None:
         """Update normals of the keyframe's points (running mean of viewing directions) and its links."""
@@ -267,7 +273,7 @@ class LocalMapping:
             uv[s] = k.uv[o_idx[s]]; ur[s] = k.ur[o_idx[s]]; lvl[s] = k.octave[o_idx[s]]
         # points need a stereo observation or two observations to be determined
         n_o = np.bincount(o_pt, minlength=len(ids))
-        n_s = np.bincount(o_pt, weights=(ur >= 0).astype(float), minlength=len(ids))
+        n_s = np.bincount(o_pt, weights=np.isfinite(ur).astype(float), minlength=len(ids))
         ok_pt = (n_s >= 1) | (n_o >= 2)
         keep = ok_pt[o_pt]
         remap = -np.ones(len(ids), np.int64)
@@ -292,6 +298,7 @@ class LocalMapping:
     def _local_ba(self, kf: KeyFrame) -> None:
         with self.map.lock:
             snap = self._snapshot(kf)
+            epoch = self.closer.epoch if self.closer is not None else 0
         if snap is None:
             return
         prob, order, pt_ids, obs_keys = snap
@@ -303,6 +310,8 @@ class LocalMapping:
         m = self.map
         pts = m.points
         with m.lock:
+            if self.closer is not None and self.closer.epoch != epoch:
+                return  # a loop was corrected meanwhile: this BA would undo it
             for r, k in enumerate(order):
                 if not prob.fixed[r] and not m.keyframes[k].bad:
                     m.keyframes[k].T_wc = res.poses[r]
@@ -320,11 +329,12 @@ class LocalMapping:
         seen by >= 3 other keyframes at the same or finer scale is redundant."""
         m = self.map
         pts = m.points
+        protected = self.closer.protected_keyframes() if self.closer is not None else set()
         for k in kf.best_covisibles(self.cfg.ba_window):
             other = m.keyframes[k]
-            if other.bad or other.id == 0 or k == kf.id:
+            if other.bad or other.id == 0 or k == kf.id or k in protected:
                 continue
-            idx = np.flatnonzero((other.mp >= 0) & (other.ur >= 0))
+            idx = np.flatnonzero((other.mp >= 0) & np.isfinite(other.ur))
             if len(idx) == 0:
                 continue
             n_red = 0
@@ -348,3 +358,5 @@ class LocalMapping:
             if n_all and n_red > self.cfg.cull_kf_redundant * n_all:
                 m.cull_keyframe(other)
                 self.n_kf_culled += 1
+                if self.closer is not None and other.bad:
+                    self.closer.erase(other.id)

@@ -85,7 +85,7 @@ def search_by_projection(q: MatchQuery, grid: KeypointGrid, kp_octave: np.ndarra
     """Best keypoint for each query -> (query idx, keypoint idx, Hamming distance), one-to-one.
 
     Candidates: inside the window, octave in [level_lo, level_hi], keypoint free (kp_free), and for
-    keypoints with depth (kp_ur >= 0) a right coordinate within the radius of the predicted one.
+    keypoints with depth (finite kp_ur) a right coordinate within the radius of the predicted one.
     Accepted: distance <= th_dist and (ratio test) best < ratio x second best when on the same level.
     """
     qi, ki = grid.window_pairs(q.uv, q.radius)
@@ -95,7 +95,7 @@ def search_by_projection(q: MatchQuery, grid: KeypointGrid, kp_octave: np.ndarra
     ok = (lvl >= q.level_lo[qi]) & (lvl <= q.level_hi[qi]) & kp_free[ki]
     ur_k = kp_ur[ki]
     ur_q = q.ur[qi]
-    has = (ur_k >= 0) & np.isfinite(ur_q)
+    has = np.isfinite(ur_k) & np.isfinite(ur_q)
     ok &= ~has | (np.abs(np.where(has, ur_q - ur_k, 0.0)) <= q.radius[qi])
     qi, ki = qi[ok], ki[ok]
     if len(qi) == 0:

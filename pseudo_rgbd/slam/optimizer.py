@@ -30,6 +30,12 @@ class Intrinsics:
     bf: float
 
 
+def is_stereo(ur: np.ndarray) -> np.ndarray:
+    """Observations with a virtual right coordinate (finite ur; NaN = monocular). uR = u - bf/d is
+    negative for close points near the left edge (u < bf/d), so the sign cannot mark monocular ones."""
+    return np.isfinite(ur)
+
+
 def project_stereo(K: Intrinsics, Xc: np.ndarray) -> np.ndarray:
     """(u, v, uR) (N,3) of camera points (N,3)."""
     iz = 1.0 / Xc[:, 2]
@@ -43,7 +49,7 @@ def residuals(K: Intrinsics, R_cw: np.ndarray, t_cw: np.ndarray, Xw: np.ndarray,
     """Residuals obs - proj (N,3) (third row 0 for monocular), camera points (N,3), stereo mask (N,)."""
     Xc = Xw @ R_cw.T + t_cw
     p = project_stereo(K, Xc)
-    st = ur >= 0
+    st = is_stereo(ur)
     e = np.empty_like(p)
     e[:, :2] = uv - p[:, :2]
     e[:, 2] = np.where(st, ur - p[:, 2], 0.0)
@@ -75,7 +81,7 @@ def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarr
     n = len(Xw)
     if n < 3:
         return PoseResult(T_cw0.copy(), np.zeros(n, bool), 0)
-    st = ur >= 0
+    st = is_stereo(ur)
     stf = st.astype(np.float64)
     th = np.where(st, chi2_stereo, chi2_mono)
     delta = np.sqrt(th)
@@ -159,7 +165,7 @@ def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarr
 class BAProblem:
     """A local BA snapshot (picklable). poses: (K,4,4) T_wc; fixed (K,) bool; points (P,3) world;
     observations: obs_kf (O,) row in poses, obs_pt (O,) row in points, obs_uv (O,2), obs_ur (O,)
-    (-1 = monocular), obs_inv_sigma2 (O,)."""
+    (NaN = monocular), obs_inv_sigma2 (O,)."""
 
     K: Intrinsics
     poses: np.ndarray
@@ -225,7 +231,7 @@ def _obs_chi2(p: BAProblem, poses: np.ndarray, points: np.ndarray) -> tuple[np.n
     zs = np.where(np.abs(z) > 1e-9, z, 1e-9)
     u = p.K.fx * Xc[:, 0] / zs + p.K.cx
     v = p.K.fy * Xc[:, 1] / zs + p.K.cy
-    st = p.obs_ur >= 0
+    st = is_stereo(p.obs_ur)
     e2 = (p.obs_uv[:, 0] - u) ** 2 + (p.obs_uv[:, 1] - v) ** 2
     e2 = e2 + np.where(st, (p.obs_ur - (u - p.K.bf / zs)) ** 2, 0.0)
     return e2 * p.obs_inv_sigma2, z
@@ -251,15 +257,16 @@ def local_bundle_adjustment(p: BAProblem) -> BAResult:
     noise_m = {s: _mono_noise(gtsam, float(s), d_m) for s in levels}
     fixed_noise = gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)
     chi2_0, _ = _obs_chi2(p, p.poses, p.points)
-    th = np.where(p.obs_ur >= 0, p.chi2_stereo, p.chi2_mono)
+    th = np.where(is_stereo(p.obs_ur), p.chi2_stereo, p.chi2_mono)
 
     def build(active: np.ndarray):
         g = gtsam.NonlinearFactorGraph()
         kf, pt = (p.obs_kf + _XK).tolist(), (p.obs_pt + _LK).tolist()
         u, v, ur = p.obs_uv[:, 0].tolist(), p.obs_uv[:, 1].tolist(), p.obs_ur.tolist()
         sr = np.round(sig, 6).tolist()
+        st = is_stereo(p.obs_ur).tolist()
         for o in np.flatnonzero(active).tolist():
-            if ur[o] >= 0:
+            if st[o]:
                 g.add(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(u[o], ur[o], v[o]), noise_s[sr[o]],
                                                   kf[o], pt[o], cal_s))
             else:

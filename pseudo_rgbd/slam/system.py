@@ -2,18 +2,24 @@
 
 Usage::
 
-    sys = System(camera, cfg, depth_source=SensorDepth(), motion=MotionModel(...), observers=[...])
+    sys = System(camera, cfg, depth_source=SensorDepth(), motion=MotionModel(...), observers=[...],
+                 loop_cfg=LoopConfig.from_yaml("configs/loop.yaml"), loop_closing=True)
     result = sys.run(sequence)          # or: for fd in seq: sys.process(fd); result = sys.finish()
 
 Observers (dense TSDF, Rerun) get ``on_frame(frame, T_wc, tracked_kps)`` after every frame,
 ``on_keyframe(kf)`` for every new keyframe (kf.image / kf.depth_map are set during the call), and
-``on_finish(result)`` once. A KeyboardInterrupt or an exception during ``run`` stops cleanly: the
+``on_finish(result)`` once; ``on_loop(event, slam_map)`` after each loop correction (seen on the
+tracking thread at the next frame).
+
+Every keyframe goes into the loop closer's database (relocalisation needs it); ``loop_closing=False``
+only disables loop detection / correction. A KeyboardInterrupt or an exception during ``run`` stops cleanly: the
 result holds everything computed so far (``result.interrupted``) and the exception is re-raised by
 the caller after writing outputs (see run_outputs.run_and_write).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import queue
 import threading
 import time
@@ -35,6 +41,7 @@ from .motion_model import MotionModel, rigid
 from .optimizer import Intrinsics
 from .orb_extractor import OrbExtractor
 from .tracking import Tracker
+from .loop.config import LoopConfig, default_loop_config_path
 
 TIMING_KEYS = ("depth", "pose", "features", "tracking", "local_ba", "loop", "dense")
 
@@ -47,6 +54,8 @@ class SlamObserver:
     def on_keyframe(self, kf: KeyFrame) -> None: ...
 
     def on_finish(self, result: "SlamResult") -> None: ...
+
+    def on_loop(self, event, slam_map: Map) -> None: ...
 
 
 @dataclass
@@ -117,7 +126,11 @@ class System:
     """Drives depth, motion prediction, feature extraction, tracking and local mapping."""
 
     def __init__(self, camera: Camera, cfg: SlamConfig, depth_source: DepthSource,
-                 motion: MotionModel | None = None, observers: list | None = None, total_frames: int | None = None):
+                 motion: MotionModel | None = None, observers: list | None = None, total_frames: int | None = None,
+                 loop_cfg: LoopConfig | None = None, loop_closing: bool = True):
+        from .loop.loop_closing import LoopCloser, Relocalizer
+        from .loop.vocabulary import Vocabulary
+
         self.cfg = cfg
         self.cam_in = camera
         tw = cfg.tracking_width if cfg.tracking_width and cfg.tracking_width < camera.width else camera.width
@@ -136,7 +149,17 @@ class System:
         self.extractor = OrbExtractor.from_config(cfg)
         self.map = Map()
         self.local_mapping = LocalMapping(cfg, self.map, self.K)
-        self.tracker = Tracker(cfg, self.K, tw, th, self.map, self.local_mapping)
+        lc = loop_cfg if loop_cfg is not None else LoopConfig.from_yaml(default_loop_config_path())
+        if not loop_closing and lc.loop_closing:
+            lc = dataclasses.replace(lc, loop_closing=False)
+        self.loop_cfg = lc
+        self.closer = LoopCloser(Vocabulary.load(lc.vocabulary_path()), self.map, lc,
+                                 threaded=cfg.local_mapping_thread)
+        self.relocalizer = Relocalizer(self.closer)
+        self.local_mapping.closer = self.closer
+        self._n_loop_events = 0
+        self.tracker = Tracker(cfg, self.K, tw, th, self.map, self.local_mapping, self.relocalizer,
+                               lc.reloc_max_frames)
         self.records: list[FrameRecord] = []
         self.timing = {k: 0.0 for k in TIMING_KEYS}
         self.total_frames = total_frames
@@ -179,6 +202,9 @@ class System:
         """Track a prepared frame against the map; returns its record."""
         if self.local_mapping.error is not None:
             raise self.local_mapping.error
+        if self.closer.error is not None:
+            raise self.closer.error
+        self._loop_events()
         cfg = self.cfg
         fd = prep.fd
         self.timing["depth"] += prep.t_depth
@@ -199,9 +225,9 @@ class System:
         f = Frame(self._n, fd.index, fd.timestamp, self.cam, prep.feats, prep.depth, self.bf, self.th_depth_m,
                   cfg.min_depth, prep.image)
         res = tr.track(f, T_pred)
-        if not res.tracked:
-            self.motion.reset()  # lost: no velocity to trust (ORB-SLAM2 clears it)
-        elif last is not None:
+        if not res.tracked or last is None or not last.tracked:
+            self.motion.reset()  # lost / just relocalised: no velocity to trust (ORB-SLAM2 clears it)
+        else:
             self.motion.update(last.T_wc, f.T_wc)
         ref = tr.ref_kf
         T_ref_c = rigid(inv_T(ref.T_wc) @ f.T_wc)
@@ -300,15 +326,31 @@ class System:
         except BaseException as e:  # includes a KeyboardInterrupt raised by the reader
             put(_Raise(e))
 
+    def _loop_events(self) -> None:
+        """Tell observers about loops corrected since the last call; the tracker follows merged segments."""
+        evs = self.closer.events
+        while self._n_loop_events < len(evs):
+            ev = evs[self._n_loop_events]
+            self._n_loop_events += 1
+            if ev.merged_segments:
+                self.tracker._adopt_segment()
+            for o in self.observers:
+                if hasattr(o, "on_loop"):
+                    o.on_loop(ev, self.map)
+
     def finish(self, interrupted: bool = False) -> SlamResult:
-        """Stop local mapping and collect the result (idempotent)."""
+        """Stop local mapping and loop closing, collect the result (idempotent)."""
         if self._finished is not None:
             return self._finished
         if interrupted:
             self.local_mapping.abort()
+            self.closer.abort()
         else:
             self.local_mapping.finish()
+            self.closer.finish()
+        self._loop_events()
         self.timing["local_ba"] = self.local_mapping.ba_time_s
+        self.timing["loop"] = self.closer.time_s
         wall = time.perf_counter() - self._t0
         m = self.map
         with m.lock:
@@ -328,11 +370,18 @@ class System:
             tracked=np.array([r.tracked for r in self.records], dtype=bool),
             lost_frames=[r.index for r in self.records if not r.tracked],
             keyframes=kfs, kf_poses=kf_poses, points=pts, colors=cols,
-            relocalizations=0, loops=0, wall_s=wall, timing_ms=timing_ms,
+            relocalizations=self.tracker.n_relocalized, loops=self.closer.n_loops, wall_s=wall, timing_ms=timing_ms,
             n_input_frames=self.total_frames if self.total_frames is not None else len(self.records),
             interrupted=interrupted,
             stats={"ba_runs": self.local_mapping.n_ba, "kf_culled": self.local_mapping.n_kf_culled,
-                   "points_culled": self.local_mapping.n_pt_culled, "segments": self.tracker.segment + 1,
+                   "points_culled": self.local_mapping.n_pt_culled, "segments": self.tracker.n_segments,
+                   "loop_events": [{"kf": e.kf_id, "candidate": e.cand_id, "inliers": e.n_inliers,
+                                    "merged_segments": e.merged_segments, "keyframes": e.n_keyframes,
+                                    "error_before": round(float(e.error_before), 6),
+                                    "error_after": round(float(e.error_after), 6),
+                                    "wall_s": round(float(e.wall_s), 3)} for e in self.closer.events],
+                   "reloc_tries": self.relocalizer.n_tries,
+                   "loop_error": repr(self.closer.error) if self.closer.error is not None else None,
                    "tracking_size": list(self.size), "bf": self.bf, "th_depth": self.th_depth_m},
         )
         self._finished = res

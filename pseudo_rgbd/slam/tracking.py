@@ -34,7 +34,8 @@ class TrackResult:
 class Tracker:
     """Tracks frames against the map; creates keyframes (and their new points) in this thread."""
 
-    def __init__(self, cfg: SlamConfig, K: Intrinsics, width: int, height: int, slam_map: Map, local_mapping=None):
+    def __init__(self, cfg: SlamConfig, K: Intrinsics, width: int, height: int, slam_map: Map, local_mapping=None,
+                 relocalizer=None, reloc_max_frames: int = 10):
         self.cfg = cfg
         self.K = K
         self.w, self.h = width, height
@@ -45,7 +46,14 @@ class Tracker:
         self.last: Frame | None = None
         self.ref_kf: KeyFrame | None = None
         self.last_kf_frame = -(10**9)
-        self.segment = 0
+        self.segment = 0  # map segment new keyframes go into (follows ref_kf.segment after loops / relocalisation)
+        self.n_segments = 1
+        self._max_segment = 0
+        self.relocalizer = relocalizer  # loop.Relocalizer or None (then a new segment starts when lost)
+        self.reloc_max_frames = reloc_max_frames
+        self.lost = False  # tracking failed; only relocalisation is tried until it succeeds or times out
+        self.n_lost = 0  # consecutive lost frames
+        self.n_relocalized = 0  # successful relocalisations (pose + local map tracked)
         self.local_kfs: list[KeyFrame] = []
         self.n_frames_lost_since_kf = 0
 
@@ -65,6 +73,45 @@ class Tracker:
         r = optimize_pose(self.K, f.T_cw, Xw[sel], f.uv[sel], f.ur[sel], self.inv_sigma2[f.octave[sel]],
                           self.cfg.chi2_mono, self.cfg.chi2_stereo, self.cfg.pose_opt_rounds, self.cfg.pose_opt_iters)
         return r.T_cw, r.inlier
+
+    def _refine(self, f: Frame):
+        """Robust pose refinement for relocalisation: motion-only BA on (T_cw, Xw, keypoint indices)."""
+        cfg = self.cfg
+
+        def refine(T_cw: np.ndarray, Xw: np.ndarray, kp: np.ndarray):
+            r = optimize_pose(self.K, T_cw, Xw, f.uv[kp], f.ur[kp], self.inv_sigma2[f.octave[kp]], cfg.chi2_mono,
+                              cfg.chi2_stereo, cfg.pose_opt_rounds, cfg.pose_opt_iters)
+            return r.T_cw, r.inlier
+
+        return refine
+
+    def _relocalize(self, f: Frame) -> int:
+        """Try to relocalise f against the keyframe database, then track the local map; returns the
+        local-map inliers (0 on failure). On success f.T_wc, f.mp and ref_kf are set."""
+        if self.relocalizer is None or len(f) == 0:
+            return 0
+        cam = f.camera
+        r = self.relocalizer.relocalize(f.desc, f.uv, cam.K, (self.w, self.h), refine=self._refine(f))
+        if r is None:
+            return 0
+        with self.map.lock:
+            kf = self.map.keyframes.get(r.kf_id)
+            if kf is None or kf.bad:
+                return 0
+            self.ref_kf = kf
+        T_keep = f.T_wc.copy()
+        f.T_wc = r.T_wc.copy()
+        f.mp[:] = -1
+        Xw_match = np.full((len(f), 3), np.nan)
+        f.mp[r.kp_idx] = r.point_ids
+        Xw_match[r.kp_idx] = r.Xw
+        n_inl = self._track_local_map(f, Xw_match)
+        if n_inl < self.cfg.min_inliers:
+            f.T_wc = T_keep
+            f.mp[:] = -1
+            return 0
+        self._last_Xw = Xw_match
+        return n_inl
 
     # ----------------------------------------------------------------------------------------- init
     def initialise(self, f: Frame, T_wc: np.ndarray) -> KeyFrame:
@@ -86,6 +133,8 @@ class Tracker:
             return TrackResult(True, int((f.mp >= 0).sum()), 0, kf, False)
 
         f.T_wc = T_wc_pred.copy()
+        if self.lost:
+            return self._track_lost(f, T_wc_pred)
         Xw_match = np.full((len(f), 3), np.nan)
         # 1) matches from the last frame (its map points and temporary points from its depth)
         n_last = self._match_last_frame(f, Xw_match, cfg.search_radius_last)
@@ -108,18 +157,58 @@ class Tracker:
         new_kf = None
         reinit = False
         if tracked:
+            self._adopt_segment()
             if self._need_keyframe(f, n_inl):
                 with self.map.lock:
                     new_kf = self._create_keyframe(f)
                 self.last_kf_frame = f.id
         else:
-            # lost: start a new map segment at the predicted pose so the run goes on
-            self.segment += 1
-            new_kf = self.initialise(f, T_wc_pred)
-            reinit = True
+            # lost: relocalise (this frame and the next reloc_max_frames), then start a new segment
+            self.last = f
+            self._last_Xw = Xw_match
+            f.T_wc = T_wc_pred.copy()
+            f.mp[:] = -1
+            self.lost = True
+            self.n_lost = 0
+            return self._track_lost(f, T_wc_pred)
         self.last = f
         self._last_Xw = Xw_match
         return TrackResult(tracked, n_inl, n_last, new_kf, reinit)
+
+    def _adopt_segment(self) -> None:
+        """Keyframes go into the segment of the map being tracked (changes after a loop merged two
+        segments or after relocalising into another one)."""
+        ref = self.ref_kf
+        if ref is not None and not ref.bad:
+            self.segment = ref.segment
+
+    def _track_lost(self, f: Frame, T_wc_pred: np.ndarray) -> TrackResult:
+        """A frame while tracking is lost: relocalisation only; after reloc_max_frames failed frames
+        a new map segment (fresh id) starts at the predicted pose so the run goes on."""
+        n_inl = self._relocalize(f)
+        if n_inl > 0:
+            self.n_relocalized += 1
+            self.lost = False
+            self.n_lost = 0
+            f.tracked = True
+            self._adopt_segment()
+            self.last = f
+            return TrackResult(True, n_inl, 0, None, False)
+        self.n_lost += 1
+        f.tracked = False
+        if self.relocalizer is None or self.n_lost > self.reloc_max_frames:
+            self._max_segment = max([self._max_segment, self.segment]
+                                    + [k.segment for k in list(self.map.keyframes.values())])
+            self.segment = self._max_segment + 1
+            self._max_segment = self.segment
+            self.n_segments += 1
+            self.lost = False
+            self.n_lost = 0
+            new_kf = self.initialise(f, T_wc_pred)
+            self.last = f
+            return TrackResult(False, 0, 0, new_kf, True)
+        self.last = f
+        return TrackResult(False, 0, 0, None, False)
 
     def _match_last_frame(self, f: Frame, Xw_match: np.ndarray, radius: float) -> int:
         last = self.last

@@ -61,6 +61,7 @@ class LoopConfig:
     reloc_pnp_reproj_px: float = _L.pnp_reproj_px
     reloc_inlier_px: float = _L.inlier_px
     reloc_min_inliers: int = _L.min_inliers
+    reloc_max_frames: int = 10  # lost frames tried by relocalisation before tracking starts a new map segment
 
     # ------------------------------------------------------------------------------ module params
     def verify_params(self) -> VerifyParams:
