@@ -1,0 +1,46 @@
+"""Relocalisation inside the SLAM run (synthetic room, exact sensor depth).
+
+Five black frames mid-lap (loop detection off: relocalisation must still work) lose tracking; the
+tracker must relocalise against the map (no new segment) and track every frame after the blackout.
+(A loop-closing test on one lap of the room is not here: the run currently closes no loop there —
+see the issue note.)
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+synth = pytest.importorskip("pseudo_rgbd.synth")
+
+from pseudo_rgbd.slam.config import SlamConfig, default_config_path  # noqa: E402
+from pseudo_rgbd.slam.depth_source import SensorDepth  # noqa: E402
+from pseudo_rgbd.slam.system import System  # noqa: E402
+
+BLACK = (60, 65)  # positions of the black frames in the run
+
+
+@pytest.fixture(scope="module")
+def runs():
+    seq = synth.generate("room", 240, 320, 240).select("0:240:2")
+    frames = list(seq)
+    gt = seq.gt_poses()
+    blacked = [dataclasses.replace(fd, image=np.zeros_like(fd.image)) if BLACK[0] <= k < BLACK[1] else fd
+               for k, fd in enumerate(frames)]
+    cfg = SlamConfig.from_yaml(default_config_path("tum")).replace(local_mapping_thread=False)
+    out = {}
+    for name, loop, fr in (("blackout", False, blacked[:80]),):
+        s = System(seq.camera, cfg, SensorDepth(cfg.depth_scale), loop_closing=loop)
+        out[name] = s.run(fr, progress=False, prefetch=0)
+    return out, gt
+
+
+def test_blackout_recovered_by_relocalisation(runs):
+    res, _ = runs
+    r = res["blackout"]  # --no-loop keeps relocalisation
+    assert r.relocalizations >= 1
+    assert r.stats["segments"] == 1  # relocalised into the old map, no new segment
+    pos = {int(i): k for k, i in enumerate(r.indices)}
+    lost = {pos[i] for i in r.lost_frames}
+    assert lost <= set(range(*BLACK))  # only the black frames are lost
+    assert r.tracked[BLACK[1]:].all()
