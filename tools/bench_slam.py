@@ -69,7 +69,7 @@ def main() -> int:
         else:
             inp = c["input"]
         rc = sh([PY, "-m", "pseudo_rgbd.cli.main", "run", inp, "--out", str(od), "--no-progress", *c["args"],
-                 *([] if a.dense else ["--no-dense"])])
+                 *([] if a.dense else ["--no-dense"]), "--rerun", "off"])
         if rc != 0:
             rows.append((c["name"], f"run failed rc={rc}"))
             continue

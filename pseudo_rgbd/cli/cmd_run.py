@@ -30,8 +30,9 @@ def register(subparsers) -> None:
                    help="initial pose of each frame (default: from the config)")
     p.add_argument("--no-loop", action="store_true", help="disable loop detection / correction (relocalisation stays on)")
     p.add_argument("--no-dense", action="store_true", help="disable the dense TSDF map (mesh.ply, dense_points.ply)")
-    p.add_argument("--rerun", choices=("off", "save", "spawn", "serve", "connect"), default="off",
-                   help="Rerun visualisation (default off)")
+    p.add_argument("--rerun", choices=("off", "save", "spawn", "serve", "connect"), default="save",
+                   help="Rerun visualisation: save -> OUT/recording.rrd (default), spawn a viewer, serve a "
+                        "web viewer on localhost, connect to --rerun-url, or off")
     p.add_argument("--rerun-url", default=None, help="viewer URL for --rerun connect")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
