@@ -6,9 +6,8 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
-
 from ..errors import ConfigError
+from ..flat_config import fill_flat_dataclass, read_yaml_mapping
 from ..paths import CONFIGS_DIR
 
 
@@ -74,50 +73,20 @@ class SlamConfig:
 
     @staticmethod
     def from_dict(d: dict, source: str = "config") -> "SlamConfig":
-        cfg = SlamConfig()
-        names = {f.name: f for f in dataclasses.fields(SlamConfig)}
-        for k, v in (d or {}).items():
-            if k not in names:
-                raise ConfigError(f"{source}: unknown key '{k}' (expected one of {', '.join(sorted(names))})")
-            default = getattr(cfg, k)
-            try:
-                if isinstance(default, bool):
-                    if not isinstance(v, bool):
-                        raise ValueError
-                elif isinstance(default, int):
-                    if float(v) != int(v):
-                        raise ValueError
-                    v = int(v)
-                elif isinstance(default, float):
-                    v = float(v)
-                elif isinstance(default, str):
-                    v = str(v)
-            except (TypeError, ValueError):
-                raise ConfigError(f"{source}: key '{k}': expected {type(default).__name__}, got {v!r}") from None
-            setattr(cfg, k, v)
+        cfg = fill_flat_dataclass(SlamConfig, d, source)
         if cfg.motion_model not in ("pose_net", "constant_velocity"):
             raise ConfigError(f"{source}: key 'motion_model': expected pose_net or constant_velocity")
         return cfg
 
     @staticmethod
     def from_yaml(path: str | Path) -> "SlamConfig":
-        p = Path(path)
-        if not p.exists():
-            raise ConfigError(f"{p}: SLAM config not found")
-        try:
-            d = yaml.safe_load(p.read_text()) or {}
-        except yaml.YAMLError as e:
-            raise ConfigError(f"{p}: invalid YAML ({e.__class__.__name__})") from None
-        if not isinstance(d, dict):
-            raise ConfigError(f"{p}: expected a mapping of key: value")
-        return SlamConfig.from_dict(d, str(p))
+        return SlamConfig.from_dict(read_yaml_mapping(path, "SLAM config"), str(path))
 
     def replace(self, **kw) -> "SlamConfig":
         return dataclasses.replace(self, **kw)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
-
 
 def default_config_path(name: str) -> Path:
     """configs/slam/NAME.yaml."""

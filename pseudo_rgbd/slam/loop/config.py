@@ -7,9 +7,9 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
 
 from ...errors import ConfigError
+from ...flat_config import fill_flat_dataclass, read_yaml_mapping
 from ...paths import CONFIGS_DIR, MODELS_DIR
 from .pose_graph import PoseGraphParams
 from .relocalization import RelocParams
@@ -89,43 +89,14 @@ class LoopConfig:
     # ------------------------------------------------------------------------------ files
     @staticmethod
     def from_dict(d: dict, source: str = "config") -> "LoopConfig":
-        cfg = LoopConfig()
-        names = {f.name for f in dataclasses.fields(LoopConfig)}
-        for k, v in (d or {}).items():
-            if k not in names:
-                raise ConfigError(f"{source}: unknown key '{k}' (expected one of {', '.join(sorted(names))})")
-            default = getattr(cfg, k)
-            try:
-                if isinstance(default, bool):
-                    if not isinstance(v, bool):
-                        raise ValueError
-                elif isinstance(default, int):
-                    if float(v) != int(v):
-                        raise ValueError
-                    v = int(v)
-                elif isinstance(default, float):
-                    v = float(v)
-                else:
-                    v = str(v)
-            except (TypeError, ValueError):
-                raise ConfigError(f"{source}: key '{k}': expected {type(default).__name__}, got {v!r}") from None
-            setattr(cfg, k, v)
+        cfg = fill_flat_dataclass(LoopConfig, d, source)
         if cfg.matcher not in ("bow", "bruteforce"):
             raise ConfigError(f"{source}: key 'matcher': expected bow or bruteforce, got {cfg.matcher!r}")
         return cfg
 
     @staticmethod
     def from_yaml(path: str | Path) -> "LoopConfig":
-        p = Path(path)
-        if not p.exists():
-            raise ConfigError(f"{p}: loop config not found")
-        try:
-            d = yaml.safe_load(p.read_text()) or {}
-        except yaml.YAMLError as e:
-            raise ConfigError(f"{p}: invalid YAML ({e.__class__.__name__})") from None
-        if not isinstance(d, dict):
-            raise ConfigError(f"{p}: expected a mapping of key: value")
-        return LoopConfig.from_dict(d, str(p))
+        return LoopConfig.from_dict(read_yaml_mapping(path, "loop config"), str(path))
 
 
 def default_loop_config_path() -> Path:
