@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from ..errors import ConfigError
+from ..flat_config import read_yaml_mapping
 
 DEFAULT_CONFIG = "configs/rectify/default.yaml"
 
@@ -40,21 +41,11 @@ def register(subparsers) -> None:
 
 
 def _load_cfg(args):
-    import yaml
-
     from ..learning.v2_rectify import RectifyConfig
 
     d = {}
     if args.config:
-        path = Path(args.config)
-        if not path.is_file():
-            raise ConfigError(f"config file {path}: not found")
-        try:
-            d = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as e:
-            raise ConfigError(f"config file {path}: invalid YAML ({str(e).splitlines()[0]})") from None
-        if not isinstance(d, dict):
-            raise ConfigError(f"config file {path}: expected a mapping of RectifyConfig keys")
+        d = read_yaml_mapping(args.config, "rectify config")
         d = d.get("rectify", d)
     for key, val in (("m", args.m), ("k", args.k), ("pair_stride", args.pair_stride), ("estimator", args.estimator)):
         if val is not None:

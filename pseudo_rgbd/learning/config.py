@@ -24,6 +24,7 @@ from pathlib import Path
 import yaml
 
 from ..errors import ConfigError
+from ..flat_config import read_yaml_mapping
 from .v2_arn import ARNConfig
 from .v3_losses import V3Config
 
@@ -177,17 +178,7 @@ class TrainConfig:
 
 def load_config(path: str | Path | None = None, overrides: typing.Iterable[str] = ()) -> TrainConfig:
     """Defaults <- YAML file ``path`` (if given) <- dotted ``key=value`` overrides."""
-    d = {}
-    if path is not None:
-        p = Path(path)
-        if not p.is_file():
-            raise ConfigError(f"config file {p}: not found")
-        try:
-            d = yaml.safe_load(p.read_text()) or {}
-        except yaml.YAMLError as e:
-            raise ConfigError(f"config file {p}: invalid YAML ({str(e).splitlines()[0]})") from None
-        if not isinstance(d, dict):
-            raise ConfigError(f"config file {p}: expected a mapping of sections (data, model, ...)")
+    d = {} if path is None else read_yaml_mapping(path, "training config")
     cfg = TrainConfig.from_dict(d, source=str(path))
     return cfg.with_overrides(overrides)
 
