@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..errors import ConfigError
 from ..flat_config import read_yaml_mapping
 
 DEFAULT_CONFIG = "configs/rectify/default.yaml"
