@@ -1,13 +1,9 @@
 """SC-Depth V1 losses: photometric/SSIM values, masks, empty-mask safety, optimisation decreases the loss."""
 
-import math
-
-import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
 
-from pseudo_rgbd.learning.geometry import inverse_warp
 from pseudo_rgbd.learning.losses import (LossWeights, NonFiniteLossError, auto_mask, finite_or_raise,
                                          mean_on_mask, photometric_map, smooth_loss, ssim_map, v1_loss)
 from pseudo_rgbd.learning.networks import DepthNet, normalize_image, sigmoid_to_depth

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
-from ..errors import ConfigError, ModelError, PseudoRGBDError
+from ..errors import ConfigError, ModelError
 from ..paths import MODELS_DIR
 
 

@@ -39,7 +39,7 @@ def adapt(input_path: str, init: str, out: str, minutes: float, calib: str | Non
     """Fine-tune ``init`` on ``input_path`` for ``minutes`` of training and export to ``out``; (result, model.json)."""
     base = init_config(init)
     work = work_dir or str(Path("runs") / f"adapt-{Path(out).name}")
-    ov = [f"data.kind=sequence", f"data.path={input_path}", f"data.calib={calib or 'none'}",
+    ov = ["data.kind=sequence", f"data.path={input_path}", f"data.calib={calib or 'none'}",
           f"data.frames={frames or 'none'}", "data.val_path=none", "data.val_frames=none",
           f"train.max_minutes={minutes}", "train.max_iterations=100000000", f"train.out_dir={work}",
           f"train.init={init}", "train.val_every=0", "train.ckpt_every=100", "train.preview_every=0"]

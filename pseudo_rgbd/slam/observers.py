@@ -5,8 +5,6 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-import numpy as np
-
 from .system import SlamObserver
 
 log = logging.getLogger(__name__)

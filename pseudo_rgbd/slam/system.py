@@ -176,7 +176,6 @@ class System:
     def prepare(self, fd: FrameData, prev_image: np.ndarray | None) -> "_Prepared":
         """Per-frame work that does not need the map: resize, depth, pose-net motion, ORB features.
         Thread-safe with respect to tracking (run() does it one frame ahead in a reader thread)."""
-        cfg = self.cfg
         t = time.perf_counter()
         img = fd.image
         if img.shape[1] != self.size[0]:
