@@ -10,6 +10,11 @@ consistency: 3              # a candidate must be consistent with the candidates
 covis_neighbors: 10         # best covisible keyframes whose scores are accumulated per candidate (ORB-SLAM2: 10)
 common_ratio: 0.8           # candidates share more than this x the most shared words (ORB-SLAM2: 0.8)
 retain_ratio: 0.75          # candidate groups kept above this x the best accumulated score (ORB-SLAM2: 0.75)
+jump_check: false           # a new keyframe sharing no map point with its predecessor (tracking jumped: relocalised
+                            # into an older part of the map, or a new segment) is verified against it and, if they
+                            # match, the predecessor's side is corrected onto it like a loop ("join", not ORB-SLAM2)
+jump_min_deg: 1.0           # ... correct only when the measured relative pose differs by more than this (deg)
+jump_min_rel: 0.05          # ... or by this fraction of the keyframe's median depth in translation
 
 # --- verification (3D-3D, SE(3), scale fixed)
 matcher: bruteforce         # bruteforce (cv2.BFMatcher + ratio test) or bow (matches within a vocabulary node, SearchByBoW)

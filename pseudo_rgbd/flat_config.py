@@ -51,3 +51,17 @@ def read_yaml_mapping(path: str | Path, what: str) -> dict:
     if not isinstance(d, dict):
         raise ConfigError(f"{p}: expected a mapping of key: value")
     return d
+
+
+def parse_key_values(items, source: str = "--set") -> dict:
+    """['key=value', ...] -> {key: YAML-parsed value}; a malformed item raises ConfigError naming it."""
+    out = {}
+    for it in items or ():
+        if "=" not in it:
+            raise ConfigError(f"{source} '{it}': expected KEY=VALUE")
+        k, v = it.split("=", 1)
+        try:
+            out[k.strip()] = yaml.safe_load(v)
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{source} '{it}': value is not valid YAML ({e})") from None
+    return out

@@ -116,3 +116,38 @@ def test_undistort_maps_point_to_distorted_pixels():
     peak = np.array(np.unravel_index(np.argmax(undist), undist.shape)[::-1], float)
     assert np.allclose(peak, cam.project(X)[0][0], atol=1.0)
     assert cam.undistorted().dist == (0.0,) * 5 and cam.undistorted().K.tolist() == cam.K.tolist()
+
+
+def test_register_depth_from_a_narrower_depth_camera(tmp_path):
+    """A depth camera with fx 585 seen through a colour camera with fx 525 (same centre): a point keeps its
+    depth and lands where the colour camera projects it; borders outside the depth view get 0."""
+    from pseudo_rgbd.camera.calib import load_calibration, write_plain_yaml
+
+    cam = Camera(525.0, 525.0, 320.0, 240.0, 640, 480, depth_K=(585.0, 585.0, 320.0, 240.0))
+    depth = np.zeros((480, 640), np.float32)
+    X = np.array([0.3, -0.2, 2.0])  # a camera-frame point
+    ud, vd = 585 * X[0] / X[2] + 320, 585 * X[1] / X[2] + 240
+    depth[int(round(vd)) - 3:int(round(vd)) + 4, int(round(ud)) - 3:int(round(ud)) + 4] = 2.0
+    reg = cam.register_depth(depth)
+    uc, vc = 525 * X[0] / X[2] + 320, 525 * X[1] / X[2] + 240
+    assert reg[int(round(vc)), int(round(uc))] == 2.0
+    assert reg[int(round(vd)), int(round(ud))] == 0.0  # not at the depth camera's pixel
+    full = cam.register_depth(np.ones((480, 640), np.float32))
+    assert full[240, 320] == 1 and full[240, 2] == 0 and full[240, 637] == 0 and full[2, 320] == 0
+    assert Camera(525.0, 525.0, 320.0, 240.0, 640, 480).register_depth(depth) is depth
+    # the calibration round trip keeps depth_K; scaling scales it like K
+    write_plain_yaml(cam, tmp_path / "c.yaml")
+    back = load_calibration(tmp_path / "c.yaml")
+    assert back.depth_K == cam.depth_K
+    half = cam.scaled(320, 240)
+    assert half.depth_K[0] == pytest.approx(292.5) and half.depth_K[2] == pytest.approx(159.75)
+
+
+def test_partial_depth_intrinsics_is_a_clear_error(tmp_path):
+    from pseudo_rgbd.camera.calib import load_calibration
+    from pseudo_rgbd.errors import CalibrationError
+
+    p = tmp_path / "c.yaml"
+    p.write_text("fx: 525\nfy: 525\ncx: 320\ncy: 240\nwidth: 640\nheight: 480\ndepth_fx: 585\n")
+    with pytest.raises(CalibrationError, match="depth_fy"):
+        load_calibration(p)

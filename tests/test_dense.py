@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+import os
+
 import numpy as np
 import pytest
 
@@ -70,6 +73,24 @@ def fuse(c: DenseConfig, poses, depth_scale: float = 1.0) -> TSDFMap:
 @pytest.fixture(scope="module")
 def plane_map() -> TSDFMap:
     return fuse(cfg(), poses5())
+
+
+def test_config_in_units_keeps_the_metric_map():
+    # depth and poses in units of 0.25 m: the config in those units gives the metric mesh scaled by 4
+    unit = 0.25
+    c = cfg().in_units(unit)
+    assert c.voxel_size == pytest.approx(VOXEL / unit) and c.depth_max == pytest.approx(4.0 / unit)
+    poses = poses5()
+    scaled = [make_T(T[:3, :3], T[:3, 3] / unit) for T in poses]
+    t = TSDFMap(c, CAM)
+    for k, T in enumerate(scaled):
+        t.integrate(k, checker(CAM), plane_depth(CAM, T, Z0 / unit), T)
+    mesh = t.extract_mesh()
+    S = np.diag([unit, unit, unit, 1.0])  # units -> metres
+    assert fraction_within(mesh, ref_plane(), dist=VOXEL, T_ref_est=S) > 0.99
+    assert abs(len(mesh.vertices) - len(fuse(cfg(), poses).extract_mesh().vertices)) < 0.05 * len(mesh.vertices)
+    with pytest.raises(ConfigError, match="metres_per_unit"):
+        cfg().in_units(0.0)
 
 
 def test_exact_depth_mesh_lies_on_plane(plane_map):
@@ -199,6 +220,10 @@ def test_worker_integrates_everything_queued(mode, tmp_path):
     res = w.finish(tmp_path)
     assert res.stats["integrated"] == 5 and res.stats["keyframes"] == 5
     assert res.paths["mesh"].exists() and res.paths["points"].exists()
+    stats = json.loads((tmp_path / "dense_stats.json").read_text())
+    assert stats["integrated"] == 5 and stats["process_cpu_s"] > 0 and stats["worker_mode"] == mode
+    if mode == "process":  # the child yields the CPU to tracking
+        assert stats["nice"] >= min(19, os.nice(0) + 5)
     # the same as fusing in the caller at the shifted poses
     ref = fuse(cfg(), [shift @ T for T in poses]).extract_mesh()
     v, vr = np.asarray(res.mesh.vertices), np.asarray(ref.vertices)
@@ -219,3 +244,5 @@ def test_config_from_dict():
         DenseConfig.from_dict({"voxel_size": 0.1, "sdf_trunc": 0.05})
     with pytest.raises(ConfigError, match="max_blocks"):
         DenseConfig.from_dict({"max_blocks": "many"})
+    with pytest.raises(ConfigError, match="worker_nice"):
+        DenseConfig.from_dict({"worker_nice": 40})

@@ -173,9 +173,12 @@ def test_eval_registers_depth_subcommand_only_when_learning_provides_it(monkeypa
 
     fake = types.ModuleType("pseudo_rgbd.learning.eval_cli")
     fake.register_eval_depth = lambda sub: sub.add_parser("depth").set_defaults(func=lambda a: 7)
+    fake.register_eval_consistency = lambda sub: sub.add_parser("consistency").set_defaults(func=lambda a: 8)
     monkeypatch.setitem(sys.modules, "pseudo_rgbd.learning.eval_cli", fake)
     args = build().parse_args(["eval", "depth"])
     assert args.func(args) == 7
+    args = build().parse_args(["eval", "consistency"])
+    assert args.func(args) == 8
     monkeypatch.setattr(cmd_eval.importlib, "import_module", _raise_not_found)  # no learning package
     with pytest.raises(SystemExit):
         build().parse_args(["eval", "depth"])

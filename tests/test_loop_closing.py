@@ -181,3 +181,83 @@ def test_loop_yaml_lists_every_key_with_its_default():
     with pytest.raises(ConfigError, match="matcher"):
         LoopConfig.from_dict({"matcher": "flann"})
     assert LoopConfig.from_dict({"min_inliers": 60}).verify_params().min_inliers == 60
+
+
+@pytest.mark.parametrize("jump_check", [True, False])
+def test_jump_into_the_old_map_is_joined(jump_check):
+    """Tracking relocalises into the first lap's map (old points, no point shared with the previous,
+    drifted keyframe): place recognition never offers that place (it is covisible now); the jump
+    check verifies the new keyframe against its predecessor and moves the drifted side onto it."""
+    rng = np.random.default_rng(1)
+    Xw, desc = _room(rng)
+    n_lap = 36
+    jump = n_lap + 2  # keyframe that relocalised at the place of keyframe 2
+    vocab = train_vocabulary(np.concatenate([desc, desc ^ 1, desc ^ 2]), np.arange(3 * len(desc)) // 300,
+                             k=10, levels=3, seed=0)
+    m = Map()
+    cfg = LoopConfig(consistency=1000, jump_check=jump_check)  # place recognition never fires here
+    closer = LoopCloser(vocab, m, cfg, threaded=False)
+    drift = make_T(so3_exp([0, np.deg2rad(0.6), 0]), [0.01, 0.0, 0.01])
+    T_est = _pose(0, n_lap)
+    recent: dict[int, tuple[int, int]] = {}  # world point -> (map point id, keyframe that created it)
+    first_lap: dict[int, tuple[int, int]] = {}  # the same, first creation only
+    est: dict[int, np.ndarray] = {}
+    for i in range(jump + 1):
+        T_true = _pose(i, n_lap)
+        if i > 0:
+            T_est = T_est @ inv_T(_pose(i - 1, n_lap)) @ T_true @ drift
+        if i == jump:  # relocalised: the old map's pose of this place, tracking its old points
+            T_est = est[2] @ inv_T(_pose(2, n_lap)) @ T_true
+        idx, uv, z, d = _observe(Xw, desc, T_true, rng)
+        feats = Features(uv, uv, np.zeros(len(idx), np.int64), np.zeros(len(idx), np.float32), d)
+        f = Frame(i, i, i / 10, CAM, feats, None, 40.0, 40.0, 0.05)
+        f.depth_kp = z
+        f.T_wc = T_est.copy()
+        with m.lock:
+            kf = KeyFrame(m.new_kf_id(), f)
+            kf.depth = z
+            mp = np.full(len(idx), -1, np.int64)
+            new = []
+            for j, p in enumerate(idx.tolist()):
+                c = first_lap.get(p) if i == jump else recent.get(p)
+                # tracking keeps the last keyframe's points (the old map: keyframe 2's after the jump)
+                if c is not None and (c[1] == 2 if i == jump else i - c[1] <= 1):
+                    mp[j] = c[0]
+                else:
+                    new.append(j)
+            new = np.array(new, np.int64)
+            pos = CAM.backproject(uv[new], z[new]) @ T_est[:3, :3].T + T_est[:3, 3]
+            ids = m.points.add(pos, d[new], np.tile([0, 0, 1.0], (len(new), 1)), z[new], np.zeros(len(new), np.int64),
+                               1.2, 8, kf.id)
+            mp[new] = ids
+            for j, pid in zip(new.tolist(), ids.tolist()):
+                recent[int(idx[j])] = (pid, i)
+                first_lap.setdefault(int(idx[j]), (pid, i))
+            kf.mp = mp
+            m.keyframes[kf.id] = kf
+            m.add_observation(kf, np.arange(len(idx)))
+            m.update_connections(kf)
+        if i == jump:
+            assert jump - 1 not in kf.covis and 2 in kf.covis  # shares nothing with its predecessor
+            with m.lock:
+                rel_before = inv_T(m.keyframes[jump].T_wc) @ m.keyframes[jump - 1].T_wc
+        closer.process(kf)
+        if i < jump:
+            assert not closer.events  # continuous tracking: no join
+        with m.lock:
+            T_est = m.keyframes[kf.id].T_wc.copy()
+            est[i] = T_est
+    rel_true = inv_T(_pose(jump, n_lap)) @ _pose(jump - 1, n_lap)
+    with m.lock:
+        rel_after = inv_T(m.keyframes[jump].T_wc) @ m.keyframes[jump - 1].T_wc
+    err_before = np.linalg.norm(rel_before[:3, 3] - rel_true[:3, 3])
+    err_after = np.linalg.norm(rel_after[:3, 3] - rel_true[:3, 3])
+    assert err_before > 0.3  # the drift of one lap
+    assert closer.n_loops == 0
+    if not jump_check:
+        assert closer.n_joins == 0 and err_after == pytest.approx(err_before)
+        return
+    assert closer.n_joins == 1
+    ev = closer.events[0]
+    assert ev.kind == "join" and (ev.kf_id, ev.cand_id) == (jump - 1, jump) and ev.n_inliers >= 50
+    assert err_after < 0.05 * err_before + 0.01

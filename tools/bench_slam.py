@@ -2,9 +2,10 @@
 """Benchmark of the Pseudo-RGBD SLAM goals (issue 4): runs `pseudo-rgbd run` then `pseudo-rgbd eval ate`
 and prints accuracy and speed numbers. Usage: .venv/bin/python tools/bench_slam.py [--out DIR] [--only NAME ...]
 
-Cases: 7scenes-sensor (1000 frames, sensor depth, ATE SE(3) <= 0.03 m, >= 15 fps), synth-room / synth-street
+Cases: 7scenes-sensor (1000 frames, sensor depth, ATE SE(3) <= 0.03 m, >= 15 fps; -color: with
+configs/calib/7scenes-color.yaml, the colour camera's focal length and registered depth), synth-room / synth-street
 (sensor depth, ATE <= 1% of the path), kitti07-net (frames 0-159 with models/kitti: ATE Sim(3) <= 1.0 m,
->= 10 fps), 7scenes-net (models/7scenes: ATE Sim(3) <= 0.08 m). Cases needing a missing model are skipped.
+>= 10 fps), 7scenes-net[-color] (models/7scenes: ATE Sim(3) <= 0.08 m). Cases needing a missing model are skipped.
 """
 
 from __future__ import annotations
@@ -31,14 +32,19 @@ def cases(out: Path) -> list[dict]:
     d = data_dir()
     s7 = str(d / "7scenes-redkitchen")
     k07 = str(d / "kitti-odometry" / "sequences" / "07")
+    color = ["--calib", str(ROOT / "configs/calib/7scenes-color.yaml")]  # colour camera fx 525, depth registered
     return [
         dict(name="7scenes-sensor", input=s7, args=["--depth", "sensor"], align="se3", goal_ate=0.03, goal_fps=15),
+        dict(name="7scenes-sensor-color", input=s7, args=["--depth", "sensor", *color], align="se3", goal_ate=0.03,
+             goal_fps=15),
         dict(name="synth-room", synth=("room", 300), args=["--depth", "sensor"], align="se3", goal_rel=0.01),
         dict(name="synth-street", synth=("street", 150), args=["--depth", "sensor", "--config",
              str(ROOT / "configs/slam/kitti.yaml")], align="se3", goal_rel=0.01),
         dict(name="kitti07-net", input=k07, args=["--frames", "0:160", "--model", str(MODELS_DIR / "kitti")],
              align="sim3", goal_ate=1.0, goal_fps=10, model=MODELS_DIR / "kitti", gt="kitti"),
         dict(name="7scenes-net", input=s7, args=["--model", str(MODELS_DIR / "7scenes")], align="sim3",
+             goal_ate=0.08, goal_fps=15, model=MODELS_DIR / "7scenes"),
+        dict(name="7scenes-net-color", input=s7, args=["--model", str(MODELS_DIR / "7scenes"), *color], align="sim3",
              goal_ate=0.08, goal_fps=15, model=MODELS_DIR / "7scenes"),
     ]
 

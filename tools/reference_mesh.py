@@ -6,7 +6,10 @@
 SEQUENCE defaults to the shared 7-Scenes redkitchen sample. Any sequence that
 pseudo_rgbd.io.sequences.open_sequence reads and that has depth and ground-truth poses works
 (7-Scenes, TUM RGB-D); ``--direct`` reads 7-Scenes files without it (frame-XXXXXX.color.jpg,
-.depth.png in mm, .pose.txt T_wc; fx = fy = 585, cx = 320, cy = 240). Writes mesh.ply,
+.depth.png in mm, .pose.txt T_wc; fx = fy = 585, cx = 320, cy = 240). 585 px is the 7-Scenes *depth* camera,
+whose depth and poses the reference uses, so the geometry is right; the colour camera is not registered to
+it (its focal length is ~525-530 px: epipolar fit with the GT poses), so the mesh colours are shifted by up
+to ~35 px at the image borders. Writes mesh.ply,
 dense_points.ply and reference_mesh.json (timings, counts) into --out.
 """
 

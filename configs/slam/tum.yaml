@@ -13,6 +13,8 @@ sensor_bf: 1200.0          # bf with --depth sensor: depth sigma d^2/bf per px (
                            # pins local BA (synthetic room 300: ATE 0.57 m at 120 -> 0.024 m; 7-Scenes unchanged)
 th_depth: 40.0             # close/far split: depth > th_depth*bf/fx is "far" (monocular observation only)
 min_depth: 0.05            # depths below this are invalid
+depth_edge_radius: 0       # keypoint depth invalid when its (2r+1)^2 window spans a depth edge (0 = off)
+depth_edge_ratio: 1.1      # ... i.e. max/min depth in that window above this ratio (or a hole in it)
 depth_scale: 1.0           # multiplies the source depth and pose-net translation (1 = the network's scale)
 
 # --- ORB features
@@ -61,6 +63,12 @@ ba_process: true           # solve local BA in a worker process (GTSAM holds the
 ba_window: 10              # keyframes optimised by local BA (covisible window); observers outside are fixed
 ba_iterations: 10          # Levenberg-Marquardt iterations (two passes of half)
 ba_max_points: 3000        # max points in one local BA (most observed first)
+# ba_depth_sigma: local BA, network depth: sigma of the uR (depth) row = this x the level sigma. Predicted depth
+# is not consistent between keyframes (models/7scenes: per-keyframe scale spread p10-p90 5.8-7.8), and BA that
+# trusts it like a sensor bends the keyframes: 10 measured ATE 0.209 -> 0.120 m (Sim(3), 7-Scenes 1000 frames,
+# models/7scenes) and 0.357 -> 0.135 m (demo room, models/synthetic) against 1 (ORB-SLAM2).
+ba_depth_sigma: 10.0
+sensor_ba_depth_sigma: 1.0 # the same with --depth sensor (metric depth: trusted as ORB-SLAM2 RGB-D)
 fuse_neighbors: 10         # covisible keyframes fused with a new keyframe (duplicates merged, 0 = off)
 fuse_radius: 3.0           # fusion window factor (px x scale^level)
 cull_found_ratio: 0.25     # cull a recent point found in < 25% of the frames where it was visible

@@ -6,7 +6,8 @@ Formats read:
 - ORB-SLAM3 settings (``Camera1.fx`` ..., ``Camera.width/height/fps``, ``Stereo.b``,
   ``RGBD.DepthMapFactor``; only ``Camera.type: PinHole``/``Rectified``);
 - plain YAML: ``fx, fy, cx, cy, width, height``, optional ``distortion: [k1, k2, p1, p2, k3]``,
-  ``fps``, ``bf``, ``depth_map_factor`` (what ``write_plain_yaml`` writes);
+  ``fps``, ``bf``, ``depth_map_factor`` (what ``write_plain_yaml`` writes), and ``depth_fx, depth_fy,
+  depth_cx, depth_cy`` when the depth maps come from another (unregistered) camera (Camera.depth_K);
 - KITTI odometry ``calib.txt`` (``P0: ...`` 3x4 projection matrices; P0 for image_0, P2 for image_2);
 - a 3x3 K matrix as text (7-Scenes ``camera-intrinsics.txt``, sc_depth_pl ``cam.txt``).
 
@@ -100,6 +101,8 @@ def write_plain_yaml(camera: Camera, path: str | Path) -> None:
         d["bf"] = float(camera.bf)
     if camera.depth_map_factor is not None:
         d["depth_map_factor"] = float(camera.depth_map_factor)
+    if camera.depth_K is not None:
+        d.update({k: float(x) for k, x in zip(("depth_fx", "depth_fy", "depth_cx", "depth_cy"), camera.depth_K)})
     header = (
         "# pseudo-rgbd camera calibration (pinhole, pixels; centre of the top-left pixel = (0, 0)).\n"
         "# distortion: OpenCV order [k1, k2, p1, p2, k3].\n"
@@ -249,7 +252,13 @@ def _from_plain(path: Path, f: dict, image_size: ImageSize | None) -> Camera:
     fps = _number(path, f, "fps", required=False, positive=True)
     bf = _number(path, f, "bf", required=False)
     dmf = _number(path, f, "depth_map_factor", required=False, positive=True)
-    cam = Camera(fx, fy, cx, cy, width, height, dist=dist, fps=fps, bf=bf, depth_map_factor=dmf)
+    dk = [_number(path, f, k, required=False, positive=k in ("depth_fx", "depth_fy"))
+          for k in ("depth_fx", "depth_fy", "depth_cx", "depth_cy")]
+    if any(x is not None for x in dk) and not all(x is not None for x in dk):
+        missing = [k for k, x in zip(("depth_fx", "depth_fy", "depth_cx", "depth_cy"), dk) if x is None][0]
+        raise CalibrationError(path, missing, "a number (depth_fx, depth_fy, depth_cx, depth_cy go together)")
+    cam = Camera(fx, fy, cx, cy, width, height, dist=dist, fps=fps, bf=bf, depth_map_factor=dmf,
+                 depth_K=tuple(dk) if dk[0] is not None else None)
     return _check_principal_point(path, cam, ("cx", "cy"))
 
 

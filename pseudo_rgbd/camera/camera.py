@@ -16,6 +16,8 @@ class Camera:
 
     dist: OpenCV order (k1, k2, p1, p2, k3). bf: stereo baseline times fx (pixels*metres),
     as in ORB-SLAM2 settings, or None. depth_map_factor: depth PNG units per metre, or None.
+    depth_K: (fx, fy, cx, cy) of the depth camera when the depth maps are NOT registered to this (colour)
+    camera, at this image size, or None; readers resample such depth into this camera (register_depth).
     """
 
     fx: float
@@ -28,6 +30,7 @@ class Camera:
     fps: float | None = None
     bf: float | None = None
     depth_map_factor: float | None = None
+    depth_K: tuple | None = None
 
     @property
     def K(self) -> np.ndarray:
@@ -67,7 +70,25 @@ class Camera:
             width=int(width),
             height=int(height),
             bf=None if self.bf is None else self.bf * sx,
+            depth_K=None if self.depth_K is None else (self.depth_K[0] * sx, self.depth_K[1] * sy,
+                                                       (self.depth_K[2] + 0.5) * sx - 0.5,
+                                                       (self.depth_K[3] + 0.5) * sy - 0.5),
         )
+
+    def register_depth(self, depth: np.ndarray) -> np.ndarray:
+        """Depth map (H,W) of the depth camera (depth_K) resampled into this camera (nearest; same centre,
+        i.e. the baseline between the two is neglected); unchanged when depth_K is None. 0 = no depth."""
+        if self.depth_K is None:
+            return depth
+        import cv2
+
+        dfx, dfy, dcx, dcy = self.depth_K
+        u = np.arange(self.width, dtype=np.float32)
+        v = np.arange(self.height, dtype=np.float32)
+        mu = np.broadcast_to(((u - self.cx) * (dfx / self.fx) + dcx)[None, :], (self.height, self.width))
+        mv = np.broadcast_to(((v - self.cy) * (dfy / self.fy) + dcy)[:, None], (self.height, self.width))
+        return cv2.remap(depth, np.ascontiguousarray(mu), np.ascontiguousarray(mv), cv2.INTER_NEAREST,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
     def cropped(self, x0: int, y0: int, width: int, height: int) -> "Camera":
         """The same camera for the crop [x0, x0+width) x [y0, y0+height)."""

@@ -1,8 +1,10 @@
-"""`pseudo-rgbd eval`: trajectory evaluation.
+"""`pseudo-rgbd eval`: trajectory, depth and mesh evaluation.
 
   eval kitti  KITTI odometry metrics (kitti-odom-eval): t_err %, r_err deg/100 m, ATE, RPE
   eval ate    evo-style APE (and RPE with --rpe) between a reference and an estimate
+  eval mesh   dense mesh vs a reference mesh (accuracy / completeness within --dist), aligned by the trajectories
   eval depth  depth metrics (registered by pseudo_rgbd.learning.eval_cli when it is installed)
+  eval consistency  scale consistency of a depth model over a sequence (same module)
 Each sub-subcommand is registered by a small `_register_*` function.
 """
 
@@ -21,12 +23,13 @@ _DEPTH_MODULE = "pseudo_rgbd.learning.eval_cli"
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "eval", help="evaluate trajectories (KITTI odometry, ATE/RPE) and depth",
+        "eval", help="evaluate trajectories (KITTI odometry, ATE/RPE), depth and dense meshes",
         description="Evaluate estimated trajectories against ground truth.",
     )
     sub = p.add_subparsers(dest="eval_command", metavar="WHAT")
     _register_kitti(sub)
     _register_ate(sub)
+    _register_mesh(sub)
     _register_depth(sub)
     p.set_defaults(func=lambda args: _no_subcommand(p))
 
@@ -45,6 +48,7 @@ def _register_depth(sub) -> None:
             return
         raise
     mod.register_eval_depth(sub)
+    mod.register_eval_consistency(sub)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -162,6 +166,66 @@ def _run_ate(args) -> int:
                               title=f"ATE ({args.align}) RMSE {res['rmse']:.4f} m", plane=args.plot_plane,
                               labels=("Reference", "Estimate"))
         print(f"wrote {p}")
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------
+# eval mesh
+
+
+def _register_mesh(sub) -> None:
+    from ..eval.ate import ALIGNMENTS
+
+    p = sub.add_parser(
+        "mesh", help="dense mesh vs a reference mesh (accuracy, completeness)",
+        description="Compare an estimated mesh (e.g. a run's mesh.ply) with a reference mesh. With --ref-traj and "
+        "--est-traj the estimated mesh is first moved into the reference frame by the trajectory alignment "
+        "(timestamp association, Umeyama on positions, as `eval ate`). Accuracy: fraction of estimated vertices "
+        "within --dist of the reference surface; completeness: fraction of points sampled on the reference "
+        "surface within --dist of the estimated surface.",
+    )
+    p.add_argument("--ref", required=True, type=Path, help="reference mesh (e.g. tools/reference_mesh.py's mesh.ply)")
+    p.add_argument("--est", required=True, type=Path, help="estimated mesh (a run's mesh.ply)")
+    p.add_argument("--ref-traj", type=Path, default=None, help="reference trajectory (e.g. the run's groundtruth.tum)")
+    p.add_argument("--est-traj", type=Path, default=None, help="estimated trajectory (the run's trajectory.tum)")
+    p.add_argument("--align", choices=ALIGNMENTS, default="se3",
+                   help="trajectory alignment applied to the mesh: se3 (metric depth), sim3 (network depth in "
+                        "model units), scale or none (default se3; ignored without trajectories)")
+    p.add_argument("--dist", type=float, default=0.03, help="distance threshold in metres (default 0.03)")
+    p.add_argument("--max-diff", type=float, default=0.01, help="max. timestamp difference for association, s (0.01)")
+    p.add_argument("--samples", type=int, default=100_000, help="points sampled on the reference for completeness")
+    p.add_argument("--json", type=Path, default=None, help="write the metrics to this JSON file")
+    p.set_defaults(func=_run_mesh)
+
+
+def _run_mesh(args) -> int:
+    from ..dense.mesh_compare import evaluate_mesh, load_mesh
+    from ..io.trajectory import read_trajectory
+
+    if (args.ref_traj is None) != (args.est_traj is None):
+        raise TrajectoryError("--ref-traj and --est-traj: give both (to align the mesh by the trajectories) or neither")
+    if args.samples < 1:
+        raise TrajectoryError(f"--samples {args.samples}: expected a positive number of points")
+    ref, est = load_mesh(args.ref, "--ref"), load_mesh(args.est, "--est")
+    ref_t = est_t = None
+    if args.ref_traj is not None:
+        ref_t, est_t = read_trajectory(args.ref_traj), read_trajectory(args.est_traj)
+    ev = evaluate_mesh(ref, est, ref_t, est_t, align=args.align, dist=args.dist, max_diff=args.max_diff,
+                       n_samples=args.samples)
+    c = ev.comparison
+    if ev.pairs is not None:
+        print(f"alignment {ev.align} from {ev.pairs} trajectory pairs: scale {ev.scale:.6g}, "
+              f"ATE rmse {ev.ate_rmse:.4f} m, median {ev.ate_median:.4f} m, max {ev.ate_max:.4f} m")
+    else:
+        print("no trajectories: meshes compared in their own frames")
+    print(f"estimated vertices {c.n_est_vertices}, reference samples {c.n_ref_samples}, dist {c.dist} m")
+    print(f"  accuracy      {c.accuracy:.4f}  (vertices within dist; mean {c.accuracy_mean:.4f} m, "
+          f"median {c.accuracy_median:.4f} m)")
+    print(f"  completeness  {c.completeness:.4f}  (reference within dist; mean {c.completeness_mean:.4f} m, "
+          f"median {c.completeness_median:.4f} m)")
+    if args.json:
+        _write_json(args.json, {"ref": str(args.ref), "est": str(args.est), **ev.as_dict()})
+        print(f"wrote {args.json}")
     return 0
 
 

@@ -26,7 +26,10 @@ def register(subparsers) -> None:
     p.add_argument("--config", default=None, help="SLAM config YAML (default configs/slam/kitti.yaml for KITTI, "
                                                    "else configs/slam/tum.yaml)")
     p.add_argument("--motion", choices=("pose_net", "constant_velocity"), default=None,
-                   help="initial pose of each frame (default: from the config)")
+                   help="initial pose of each frame (default: from the config; with --depth sensor "
+                        "constant_velocity, since the pose network's translation is not metric)")
+    p.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
+                   help="SLAM config overrides, e.g. --set n_features=1500 bf=60 (keys of configs/slam/*.yaml)")
     p.add_argument("--no-loop", action="store_true", help="disable loop detection / correction (relocalisation stays on)")
     p.add_argument("--no-dense", action="store_true", help="disable the dense TSDF map (mesh.ply, dense_points.ply)")
     p.add_argument("--rerun", choices=("off", "save", "spawn", "serve", "connect"), default="save",
@@ -56,8 +59,14 @@ def run(args) -> int:
     kitti = _is_kitti(seq)
     cfg_path = Path(args.config) if args.config else default_config_path("kitti" if kitti else "tum")
     cfg = SlamConfig.from_yaml(cfg_path)
+    if args.set:
+        from ..flat_config import parse_key_values
+
+        cfg = SlamConfig.from_dict({**cfg.to_dict(), **parse_key_values(args.set)}, f"{cfg_path} + --set")
     if args.motion:
         cfg = cfg.replace(motion_model=args.motion)
+    elif args.depth == "sensor" and cfg.motion_model == "pose_net":
+        cfg = cfg.replace(motion_model="constant_velocity")  # metric depth + network-unit pose translation
     model = None
     model_dir = Path(args.model) if args.model else MODELS_DIR / ("kitti" if kitti else "7scenes")
     need_model = args.depth == "net" or cfg.motion_model == "pose_net"
@@ -84,11 +93,15 @@ def run(args) -> int:
     system = System(seq.camera, cfg, depth, motion, total_frames=len(seq), loop_closing=not args.no_loop)
     from ..slam.observers import make_observers
 
-    system.observers.extend(make_observers(args, system.cam, out, kitti))
+    unit = 1.0
+    if args.depth == "net":
+        # metres per network depth unit: the median GT/prediction scale measured at export (if any)
+        unit = float((model.meta.get("metrics") or {}).get("scale") or 1.0) / max(cfg.depth_scale, 1e-12)
+    system.observers.extend(make_observers(args, system.cam, out, kitti, unit))
     gt_poses = seq.gt_poses() if hasattr(seq, "gt_poses") else None
     extra = {"input": str(args.input), "config": str(cfg_path), "depth": args.depth,
              "model": str(model_dir) if model is not None else None, "motion_model": motion.kind,
-             "loop_closing": not args.no_loop}
+             "loop_closing": not args.no_loop, "slam_config": system.cfg.to_dict()}
 
     try:
         res = system.run(seq, progress=not args.no_progress)

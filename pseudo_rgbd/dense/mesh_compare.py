@@ -4,6 +4,11 @@ accuracy: fraction of the estimated mesh's vertices within ``dist`` of the refer
 completeness: fraction of points sampled uniformly (by area) on the reference surface within
 ``dist`` of the estimated surface. Distances use Open3D's RaycastingScene.compute_distance
 on the triangles of the other mesh.
+
+``evaluate_mesh`` first brings the estimated mesh into the reference frame with the similarity that
+aligns the estimated trajectory onto the reference trajectory (``pseudo_rgbd.eval.ate``: association
+by timestamp, Umeyama on positions; se3 for metric runs, sim3 when the run's scale is arbitrary, e.g.
+network depth in model units), then compares.
 """
 
 from __future__ import annotations
@@ -12,6 +17,26 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from ..errors import PseudoRGBDError
+
+
+class MeshError(PseudoRGBDError):
+    """A mesh file is missing, unreadable or has no triangles."""
+
+
+def load_mesh(path: str | Path, what: str = "mesh"):
+    """Legacy Open3D triangle mesh from a .ply/.obj/... file; raises MeshError if missing or without triangles."""
+    import open3d as o3d
+
+    p = Path(path)
+    if not p.is_file():
+        raise MeshError(f"{what} {p}: file not found (expected a triangle mesh, e.g. a run's mesh.ply)")
+    mesh = o3d.io.read_triangle_mesh(str(p))
+    if len(mesh.triangles) == 0:
+        raise MeshError(f"{what} {p}: expected a triangle mesh with at least one triangle, got "
+                        f"{len(mesh.vertices)} vertices and 0 triangles")
+    return mesh
 
 
 def _arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -95,6 +120,7 @@ class MeshComparison:
     accuracy_mean: float  # mean estimated-vertex-to-reference distance
     accuracy_median: float
     completeness_mean: float  # mean reference-sample-to-estimate distance
+    completeness_median: float
     n_est_vertices: int
     n_ref_samples: int
 
@@ -122,10 +148,65 @@ def compare_meshes(mesh_est, mesh_ref, dist: float = 0.03, T_ref_est: np.ndarray
         accuracy_mean=_mean(d_acc),
         accuracy_median=float(np.median(d_acc)) if len(d_acc) else float("nan"),
         completeness_mean=_mean(d_comp),
+        completeness_median=float(np.median(d_comp)) if len(d_comp) else float("nan"),
         n_est_vertices=len(ve),
         n_ref_samples=len(pts),
     )
 
 
-__all__ = ["surface_distance", "sample_surface", "fraction_within", "completeness",
-           "MeshComparison", "compare_meshes"]
+@dataclass
+class MeshEvaluation:
+    """``evaluate_mesh`` result: the comparison in the reference frame and the alignment used.
+
+    transform: 4x4 similarity x_ref = S x_est applied to the estimated mesh (scale in the 3x3 block);
+    ate_*: the trajectory error after that alignment (metres), None without trajectories.
+    """
+
+    comparison: MeshComparison
+    align: str
+    transform: np.ndarray
+    scale: float
+    pairs: int | None = None
+    ate_rmse: float | None = None
+    ate_median: float | None = None
+    ate_max: float | None = None
+
+    def as_dict(self) -> dict:
+        d = {"align": self.align, "scale": self.scale, "pairs": self.pairs, "ate_rmse": self.ate_rmse,
+             "ate_median": self.ate_median, "ate_max": self.ate_max,
+             "transform": np.asarray(self.transform).tolist()}
+        d.update(self.comparison.as_dict())
+        return d
+
+
+def evaluate_mesh(mesh_ref, mesh_est, ref_traj=None, est_traj=None, align: str = "se3", dist: float = 0.03,
+                  max_diff: float = 0.01, n_samples: int = 100_000) -> MeshEvaluation:
+    """Align mesh_est into mesh_ref's frame by the trajectory alignment, then ``compare_meshes``.
+
+    ref_traj / est_traj: ``Trajectory`` (T_wc) of the reference (e.g. ground truth) and of the run that
+    produced mesh_est, both or neither; align: se3 | sim3 | scale | none (as ``eval.ate``). Without
+    trajectories the meshes are compared as they are (align must then be 'none' or is reported so).
+    """
+    from ..errors import TrajectoryError
+    from ..eval.ate import ALIGNMENTS, ate
+
+    if align not in ALIGNMENTS:
+        raise TrajectoryError(f"--align '{align}': expected one of {', '.join(ALIGNMENTS)}")
+    if (ref_traj is None) != (est_traj is None):
+        raise TrajectoryError("mesh alignment needs both the reference and the estimated trajectory (or neither)")
+    if not dist > 0:
+        raise MeshError(f"--dist {dist}: expected a positive distance in metres")
+    S, scale, extra = np.eye(4), 1.0, {}
+    if ref_traj is not None and align != "none":
+        r = ate(ref_traj, est_traj, align=align, max_diff=max_diff)
+        S, scale = np.asarray(r["transform"], dtype=np.float64), float(r["scale"])
+        extra = dict(pairs=int(r["pairs"]), ate_rmse=float(r["rmse"]), ate_median=float(r["median"]),
+                     ate_max=float(r["max"]))
+    elif ref_traj is None:
+        align = "none"
+    cmp = compare_meshes(mesh_est, mesh_ref, dist=dist, T_ref_est=S, n_samples=n_samples)
+    return MeshEvaluation(cmp, align, S, scale, **extra)
+
+
+__all__ = ["surface_distance", "sample_surface", "fraction_within", "completeness", "load_mesh", "MeshError",
+           "MeshComparison", "compare_meshes", "MeshEvaluation", "evaluate_mesh"]

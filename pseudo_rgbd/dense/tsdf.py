@@ -51,6 +51,7 @@ class DenseConfig:
     jpeg_quality: int = 90  # JPEG quality of stored keyframe colour
     reintegrate_min_motion: float = 1e-4  # m / rad; update_poses ignores pose changes smaller than this
     worker: str = "process"  # DenseWorker backend: "process" (off the GIL), "thread" or "inline"
+    worker_nice: int = 5  # "process" worker: niceness added to the child, so fusion yields the CPU to tracking
     queue_size: int = 32  # bounded keyframe queue of the worker; a put waits only when it is full
     live_mesh_every: int = 0  # worker: extract a preview mesh every N keyframes (0 = never)
     device: str = "CPU:0"  # Open3D device
@@ -65,6 +66,20 @@ class DenseConfig:
         """Defaults for driving video (e.g. KITTI)."""
         base = DenseConfig(voxel_size=0.15, sdf_trunc=0.6, depth_min=1.0, depth_max=30.0)
         return replace(base, **kw)
+
+    def in_units(self, metres_per_unit: float) -> "DenseConfig":
+        """The same config for depth and poses in other units (e.g. network depth in model units).
+
+        The lengths (voxel_size, sdf_trunc, depth_min, depth_max) are metres here; fed with depth whose
+        unit is ``metres_per_unit`` metres, they are divided by it, so the map keeps its metric
+        resolution (7-Scenes with models/7scenes: 1 model unit ~ 6.7 m, so 0.02 m voxels are 0.003 units;
+        left in metres they would be 13 cm voxels and a 67 cm near cut-off).
+        """
+        if not (metres_per_unit > 0 and np.isfinite(metres_per_unit)):
+            raise ConfigError(f"dense: metres_per_unit: expected a positive number, got {metres_per_unit!r}")
+        k = 1.0 / float(metres_per_unit)
+        return replace(self, voxel_size=self.voxel_size * k, sdf_trunc=self.sdf_trunc * k,
+                       depth_min=self.depth_min * k, depth_max=self.depth_max * k)
 
     @staticmethod
     def from_dict(d: dict | None, source: str = "dense") -> "DenseConfig":
@@ -124,6 +139,8 @@ class DenseConfig:
             bad("consistency_threshold", "null or a relative difference in (0, 1)")
         if self.worker not in ("process", "thread", "inline"):
             bad("worker", "'process', 'thread' or 'inline'")
+        if not 0 <= self.worker_nice <= 19:
+            bad("worker_nice", "an integer niceness increment in [0, 19]")
         if self.queue_size < 1:
             bad("queue_size", "a positive integer")
         if not 1 <= self.jpeg_quality <= 100:

@@ -5,12 +5,18 @@ whole ~30 ms integrate and ~100+ ms extraction), so the default backend is a sep
 ("process", spawn start method); "thread" is simpler but stalls other Python threads while it fuses;
 "inline" fuses in the caller (tests, debugging). Keyframes are never dropped: ``add_keyframe`` waits
 only when ``queue_size`` keyframes are already waiting. Pose updates are applied lazily: the grid is
-rebuilt once the queue is empty (several loop closures in a row cost one rebuild).
+rebuilt once the queue is empty (several loop closures in a row cost one rebuild). The process worker
+lowers its own priority by ``cfg.worker_nice`` (background work on a machine with few cores must not
+take CPU from tracking; the bounded queue still guarantees it keeps up) and ``finish(out_dir)`` writes
+``dense_stats.json`` (keyframes, integrate ms, the worker's CPU seconds, blocks) next to mesh.ply.
 """
 
 from __future__ import annotations
 
+import json
+import os
 import queue
+import resource
 import threading
 import time
 import traceback
@@ -52,12 +58,15 @@ def _points_o3d(xyz: np.ndarray, rgb: np.ndarray):
 class _Server:
     """The worker side: owns the TSDFMap, handles one message at a time."""
 
-    def __init__(self, cfg: DenseConfig, camera: Camera):
+    def __init__(self, cfg: DenseConfig, camera: Camera, mode: str = "inline"):
         self.tsdf = TSDFMap(cfg, camera)
         self.cfg = cfg
+        self.mode = mode
         self.n_kf = 0
         self.int_ms: list[float] = []
         self.rebuild_ms: list[float] = []
+        self.extract_ms = 0.0
+        self.cpu_s_at_finish: float | None = None
 
     def handle(self, msg: tuple, idle: bool) -> tuple | None:
         kind = msg[0]
@@ -72,10 +81,17 @@ class _Server:
         elif kind == "remove":
             self.tsdf.remove(msg[1])
         elif kind == "finish":
+            self.cpu_s_at_finish = _cpu_s()
             self.maybe_rebuild()
+            t0 = time.perf_counter()
             mesh, pcd = self.tsdf.extract_mesh(), self.tsdf.extract_points()
+            self.extract_ms = (time.perf_counter() - t0) * 1e3
+            stats = self.stats()
             paths = save_geometry(msg[1], mesh, pcd) if msg[1] is not None else {}
-            return ("result", MeshData.from_o3d(mesh), _points_arrays(pcd), self.stats(), paths)
+            if msg[1] is not None:
+                paths["stats"] = Path(msg[1]) / "dense_stats.json"
+                paths["stats"].write_text(json.dumps(stats, indent=2) + "\n")
+            return ("result", MeshData.from_o3d(mesh), _points_arrays(pcd), stats, paths)
         else:
             raise ValueError(f"unknown dense worker message {kind!r}")
         if idle:
@@ -104,14 +120,31 @@ class _Server:
             "integrate_ms_max": float(np.max(self.int_ms)) if self.int_ms else 0.0,
             "rebuilds": len(self.rebuild_ms),
             "rebuild_ms_total": float(np.sum(self.rebuild_ms)) if self.rebuild_ms else 0.0,
+            "extract_ms": self.extract_ms,
+            # CPU seconds of the process the server runs in (the whole worker process in "process" mode,
+            # including its start-up imports; the caller's process otherwise)
+            "process_cpu_s": _cpu_s(),
+            "process_cpu_s_at_finish": self.cpu_s_at_finish,  # ... when finish() arrived (before the last rebuild)
+            "worker_mode": self.mode,
+            "nice": os.nice(0),
         }
 
 
-def _serve(inbox, outbox, cfg: DenseConfig, camera: Camera) -> None:
+def _cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return float(r.ru_utime + r.ru_stime)
+
+
+def _serve(inbox, outbox, cfg: DenseConfig, camera: Camera, mode: str = "thread") -> None:
     """Worker loop (thread or child process): consume messages until 'finish' or 'stop'."""
     failed: str | None = None
+    if mode == "process" and cfg.worker_nice > 0:
+        try:
+            os.nice(cfg.worker_nice)
+        except OSError:
+            pass
     try:
-        server = _Server(cfg, camera)
+        server = _Server(cfg, camera, mode)
     except Exception:
         failed = traceback.format_exc()
         outbox.put(("error", failed))
@@ -154,11 +187,12 @@ class DenseWorker:
         self._error: str | None = None
         self._done = False
         if self.mode == "inline":
-            self._server = _Server(cfg, camera)
+            self._server = _Server(cfg, camera, "inline")
         elif self.mode == "thread":
             self._inbox, self._outbox = queue.Queue(cfg.queue_size), queue.Queue()
             self._runner = threading.Thread(
-                target=_serve, args=(self._inbox, self._outbox, cfg, camera), daemon=True, name="dense-worker"
+                target=_serve, args=(self._inbox, self._outbox, cfg, camera, "thread"), daemon=True,
+                name="dense-worker"
             )
             self._runner.start()
         elif self.mode == "process":
@@ -167,7 +201,8 @@ class DenseWorker:
             ctx = mp.get_context("spawn")
             self._inbox, self._outbox = ctx.Queue(cfg.queue_size), ctx.Queue()
             self._runner = ctx.Process(
-                target=_serve, args=(self._inbox, self._outbox, cfg, camera), daemon=True, name="dense-worker"
+                target=_serve, args=(self._inbox, self._outbox, cfg, camera, "process"), daemon=True,
+                name="dense-worker"
             )
             self._runner.start()
         else:

@@ -48,7 +48,7 @@ def pair_consistency(depth_i: np.ndarray, depth_j: np.ndarray, T_wc_i: np.ndarra
                      max_depth: float | None = None) -> dict[str, float]:
     """Open3D registration score of frame j's cloud moved into camera i against frame i's cloud."""
     src = depth_to_points(depth_j, camera, subsample, max_depth=max_depth)
-    tgt = depth_to_points(depth_i, camera, subsample, max_depth=max_depth)
+    tgt = depth_to_points(depth_i, camera, 1, max_depth=max_depth)  # dense target: inliers must not depend on spacing
     if len(src) == 0 or len(tgt) == 0:
         return {"fitness": 0.0, "inlier_rmse": 0.0, "correspondences": 0, "points": int(len(src))}
     T_ij = inv_T(np.asarray(T_wc_i, dtype=np.float64)) @ np.asarray(T_wc_j, dtype=np.float64)
@@ -66,7 +66,7 @@ def depth_consistency(depths: list, poses: list, camera: Camera, threshold: floa
     """Mean consistency over the pairs (i, i+stride) of a depth sequence with poses T_wc (4x4).
 
     depths: list of (H,W) z-depth maps (0 = invalid); camera: intrinsics of the maps (rescaled if
-    the size differs); subsample: pixel step of the back-projection.
+    the size differs); subsample: pixel step of the back-projected source clouds (targets are dense).
     Returns {"fitness", "inlier_rmse", "correspondences", "pairs", "per_pair": [dict, ...]}.
     """
     if len(depths) != len(poses):

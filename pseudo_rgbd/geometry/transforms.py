@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -75,13 +77,20 @@ def rot_to_quat(R: np.ndarray) -> np.ndarray:
 
 
 def so3_exp(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix from an axis-angle vector (radians), Rodrigues."""
-    w = np.asarray(w, dtype=np.float64).reshape(3)
-    th = np.linalg.norm(w)
-    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
-    if th < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th**2 * K @ K
+    """Rotation matrix from an axis-angle vector (radians), Rodrigues (scalar math: called in hot loops)."""
+    x, y, z = (float(v) for v in np.asarray(w, dtype=np.float64).reshape(3))
+    th2 = x * x + y * y + z * z
+    if th2 < 1e-24:
+        a, b = 1.0, 0.5
+    else:
+        th = math.sqrt(th2)
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    # R = I + a K + b K^2 with K = [w]x; K^2 = w w^T - |w|^2 I
+    return np.array([
+        [1.0 - b * (y * y + z * z), -a * z + b * x * y, a * y + b * x * z],
+        [a * z + b * x * y, 1.0 - b * (x * x + z * z), -a * x + b * y * z],
+        [-a * y + b * x * z, a * x + b * y * z, 1.0 - b * (x * x + y * y)],
+    ])
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:

@@ -244,6 +244,8 @@ class SevenScenesSequence(_LazySequence):
             raise _UnreadableFrame(f"{self.color_files[i]}: frame {i} cannot be read as an image; skipped")
         _check_frame_size(img, self.size, f"{self.color_files[i]} (frame {i})")
         depth = _read_depth(Path(str(self.prefixes[i]) + ".depth.png"), self.depth_factor, self.size)
+        if depth is not None and self.camera is not None:
+            depth = self.camera.register_depth(depth)
         return FrameData(index=i, timestamp=self.numbers[i] / SEVENSCENES_FPS, image=img, depth=depth,
                          pose_gt=self._pose(i))
 
@@ -491,6 +493,8 @@ class TUMSequence(_LazySequence):
         _check_frame_size(img, self.size, f"{self.rgb_files[i]} (frame {i})")
         df = self.depth_files[i]
         depth = None if df is None else _read_depth(df, self.depth_factor, self.size)
+        if depth is not None and self.camera is not None:
+            depth = self.camera.register_depth(depth)
         if df is not None and not df.is_file():
             warnings.warn(f"{df}: depth file listed in depth.txt is missing; frame {i} has no depth", stacklevel=2)
         return FrameData(index=i, timestamp=float(self.stamps[i]), image=img, depth=depth, pose_gt=self._pose(i))

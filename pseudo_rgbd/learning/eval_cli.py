@@ -63,6 +63,84 @@ def evaluate_depth_model(model_dir, data_path, frames: str | None = None, max_de
     return res
 
 
+def evaluate_consistency(model_dir, data_path, frames: str | None = None, threshold: float = 0.05,
+                         max_depth: float = 10.0, subsample: int = 4, stride: int = 1, num_threads: int = 2,
+                         json: str | Path | None = None, progress: bool = True, model=None) -> dict:
+    """Scale consistency of a depth model over a sequence (thesis Table 3.5 idea), in metres.
+
+    Every prediction gets ONE global scale (median over the frames of median(gt)/median(pred)), not a
+    per-image one, so inconsistent scales show: ``scale_cv`` = std/mean of the per-image median ratios, and the
+    Open3D registration fitness / inlier RMSE of consecutive selected frames (i, i+stride) moved with the
+    ground-truth poses (pseudo_rgbd.eval.consistency, inlier within ``threshold`` m). Needs depth + poses.
+    """
+    import numpy as np
+
+    from ..eval.consistency import depth_consistency
+    from ..io.sequences import open_sequence
+    from .onnx_model import load_model
+
+    if model is None:
+        model = load_model(model_dir, num_threads=num_threads)
+    seq = open_sequence(data_path, frames=frames)
+    preds, poses, ratios = [], [], []
+    for fr in tqdm(seq, total=len(seq), desc="eval consistency", unit="frame", disable=not progress):
+        if fr.depth is None or fr.pose_gt is None or not np.isfinite(fr.pose_gt).all():
+            continue
+        pred = model.predict_depth(fr.image)
+        gt = fr.depth
+        ok = (gt > 0.1) & (gt < max_depth) & (pred > 0)
+        if ok.sum() < 100:
+            continue
+        ratios.append(float(np.median(gt[ok]) / np.median(pred[ok])))
+        preds.append(pred)
+        poses.append(fr.pose_gt)
+    if len(preds) < stride + 1:
+        raise SequenceError(f"eval consistency: {data_path} (frames {frames or 'all'}) has {len(preds)} frames with "
+                            f"depth and pose; need more than {stride}")
+    r = np.array(ratios)
+    s = float(np.median(r))
+    cam = seq.camera
+    scaled = [np.minimum(p * s, max_depth) for p in preds]
+    if scaled[0].shape != (cam.height, cam.width):
+        cam = cam.scaled(scaled[0].shape[1], scaled[0].shape[0])
+    c = depth_consistency(scaled, poses, cam, threshold, stride, subsample, max_depth)
+    res = {"model": str(model_dir), "data": str(data_path), "frames": frames, "n_images": len(preds),
+           "global_scale": s, "scale_cv": float(r.std() / r.mean()), "fitness": c["fitness"],
+           "inlier_rmse": c["inlier_rmse"], "pairs": c["pairs"], "threshold": threshold, "stride": stride,
+           "subsample": subsample, "max_depth": max_depth}
+    if json:
+        p = Path(json)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(_json.dumps(res, indent=2) + "\n")
+    return res
+
+
+def register_eval_consistency(eval_subparsers) -> None:
+    """`pseudo-rgbd eval consistency --model models/NAME --data PATH [--frames A:B:C] [--json F]`."""
+    p = eval_subparsers.add_parser(
+        "consistency", help="scale consistency of a depth model over a sequence with depth + poses",
+        description="One global scale for all predictions; reports scale_cv (std/mean of per-image median "
+                    "ratios) and the Open3D registration fitness / inlier RMSE of consecutive frames moved "
+                    "with the ground-truth poses (higher fitness, lower RMSE and scale_cv = more consistent).")
+    p.add_argument("--model", required=True, type=Path, help="model folder (models/NAME)")
+    p.add_argument("--data", required=True, help="sequence with depth and poses (7-Scenes, TUM RGB-D, ...)")
+    p.add_argument("--frames", default=None, metavar="A:B:C", help="frames START:STOP:STEP (default all)")
+    p.add_argument("--threshold", type=float, default=0.05, help="inlier distance, m (0.05)")
+    p.add_argument("--max-depth", type=float, default=10.0, help="cap of GT and predictions, m (10)")
+    p.add_argument("--subsample", type=int, default=4, help="pixel step of the back-projection (4)")
+    p.add_argument("--json", type=Path, default=None, help="write the result to this JSON file")
+    p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (2)")
+    p.set_defaults(func=_run_consistency)
+
+
+def _run_consistency(args) -> int:
+    r = evaluate_consistency(args.model, args.data, args.frames, args.threshold, args.max_depth, args.subsample,
+                             num_threads=args.threads, json=args.json)
+    print(f"consistency over {r['n_images']} images, {r['pairs']} pairs (global scale {r['global_scale']:.4f}): "
+          f"scale_cv {r['scale_cv']:.4f}  fitness {r['fitness']:.4f}  inlier_rmse {r['inlier_rmse']:.4f} m")
+    return 0
+
+
 def register_eval_depth(eval_subparsers) -> None:
     """Add the `depth` sub-command to `pseudo-rgbd eval`."""
     p = eval_subparsers.add_parser(

@@ -23,6 +23,8 @@ class SlamConfig:
     th_depth: float = 40.0  # close/far split: points deeper than th_depth*bf/fx are far (monocular)
     min_depth: float = 0.05  # depths below this are invalid
     depth_scale: float = 1.0  # multiplies the source depth (net units -> map units); 1 = the network's scale
+    depth_edge_radius: int = 0  # keypoint depth invalid when its (2r+1)^2 window spans a depth edge (0 = off)
+    depth_edge_ratio: float = 1.1  # ... i.e. max/min depth in the window above this ratio (or a hole in it)
     # --- ORB features
     n_features: int = 1000
     scale_factor: float = 1.2
@@ -64,6 +66,8 @@ class SlamConfig:
     ba_window: int = 10  # covisible keyframes optimised by local BA (the rest that see the points are fixed)
     ba_iterations: int = 10  # Levenberg-Marquardt iterations of local BA
     ba_max_points: int = 3000  # cap on the points in one local BA (the most observed kept)
+    ba_depth_sigma: float = 1.0  # local BA, network depth: sigma of the uR (depth) row = this x the level sigma (>1: trust less)
+    sensor_ba_depth_sigma: float = 1.0  # the same for sensor depth (--depth sensor)
     fuse_neighbors: int = 10  # covisible keyframes whose points are fused with a new keyframe's (0 = off)
     fuse_radius: float = 3.0  # window factor (px x scale^level) of the fusion search (ORB-SLAM2 th=3)
     cull_found_ratio: float = 0.25  # map point culled when found/visible < this

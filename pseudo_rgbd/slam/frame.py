@@ -4,10 +4,25 @@ from __future__ import annotations
 
 import numpy as np
 
+import cv2
+
 from ..camera import Camera
 from ..geometry.transforms import inv_T
 from .matcher import KeypointGrid
 from .orb_extractor import Features
+
+
+def edge_masked_depth(depth: np.ndarray, radius: int, max_ratio: float) -> np.ndarray:
+    """Depth (H,W) with 0 wherever the (2*radius+1)^2 neighbourhood spans max/min > max_ratio (or touches a
+    hole): a keypoint there (corners sit on depth edges) would take the depth of the wrong surface.
+    radius 0 or max_ratio <= 1 returns the depth unchanged."""
+    if radius <= 0 or max_ratio <= 1.0:
+        return depth
+    d = np.where(np.isfinite(depth) & (depth > 0), depth, 0).astype(np.float32)
+    k = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * radius + 1, 2 * radius + 1))
+    hi = cv2.dilate(d, k)
+    lo = cv2.erode(d, k)
+    return np.where(hi <= max_ratio * lo, d, 0).astype(np.float32)
 
 
 class Frame:
@@ -16,12 +31,13 @@ class Frame:
     uv: undistorted keypoints (N,2) px; octave (N,); desc (N,32); depth_kp (N,) z-depth (0 = none);
     ur (N,): virtual right coordinate u - bf/z for close points (z <= th_depth), NaN otherwise (far or
     no depth: monocular; u - bf/z may be negative near the left edge, so no sign sentinel). mp (N,) matched map point id or -1; outlier (N,) from the last pose optimisation.
-    T_wc: camera-to-world estimate or None.
+    T_wc: camera-to-world estimate or None. kp_depth_map: the depth sampled at keypoints (default depth_map;
+    System passes edge_masked_depth of it), depth_map itself is kept whole for dense fusion.
     """
 
     def __init__(self, frame_id: int, index: int, timestamp: float, camera: Camera, feats: Features,
                  depth_map: np.ndarray | None, bf: float, th_depth_m: float, min_depth: float,
-                 image: np.ndarray | None = None):
+                 image: np.ndarray | None = None, kp_depth_map: np.ndarray | None = None):
         self.id = frame_id
         self.index = index
         self.timestamp = timestamp
@@ -34,11 +50,12 @@ class Frame:
         n = len(feats)
         self.depth_map = depth_map
         self.image = image
-        if depth_map is not None and n:
-            h, w = depth_map.shape
+        kd = depth_map if kp_depth_map is None else kp_depth_map
+        if kd is not None and n:
+            h, w = kd.shape
             iu = np.clip(np.rint(feats.uv[:, 0]).astype(np.int64), 0, w - 1)
             iv = np.clip(np.rint(feats.uv[:, 1]).astype(np.int64), 0, h - 1)
-            d = depth_map[iv, iu].astype(np.float64)
+            d = kd[iv, iu].astype(np.float64)
             d[~np.isfinite(d) | (d < min_depth)] = 0.0
         else:
             d = np.zeros(n)

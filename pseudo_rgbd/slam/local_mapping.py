@@ -290,7 +290,7 @@ class LocalMapping:
             K=self.K, poses=np.stack([k.T_wc for k in kfs]), fixed=fixed, points=pts.pos[ids[ok_pt]].copy(),
             obs_kf=o_kf[keep], obs_pt=remap[o_pt[keep]], obs_uv=uv[keep], obs_ur=ur[keep],
             obs_inv_sigma2=self.inv_sigma2[lvl[keep]], chi2_mono=cfg.chi2_mono, chi2_stereo=cfg.chi2_stereo,
-            iterations=cfg.ba_iterations,
+            iterations=cfg.ba_iterations, depth_sigma=cfg.ba_depth_sigma,
         )
         obs_keys = list(zip(np.asarray(order)[o_kf[keep]].tolist(), o_idx[keep].tolist()))
         return prob, order, ids[ok_pt], obs_keys

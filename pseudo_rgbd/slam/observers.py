@@ -11,13 +11,18 @@ log = logging.getLogger(__name__)
 
 
 class DenseObserver(SlamObserver):
-    """Keyframes (colour, depth, T_wc at the tracking resolution) -> DenseWorker; final BA poses at the end."""
+    """Keyframes (colour, depth, T_wc at the tracking resolution) -> DenseWorker; final BA poses at the end.
 
-    def __init__(self, camera, out_dir: Path, driving: bool):
+    metres_per_unit: size of one depth unit in metres (network depth: the model's validation scale, so the
+    voxel size and depth limits stay metric; sensor depth: 1)."""
+
+    def __init__(self, camera, out_dir: Path, driving: bool, metres_per_unit: float = 1.0):
         from ..dense.tsdf import DenseConfig
         from ..dense.worker import DenseWorker
 
         cfg = DenseConfig.driving() if driving else DenseConfig.indoor()
+        if metres_per_unit != 1.0:
+            cfg = cfg.in_units(metres_per_unit)
         self.worker = DenseWorker(cfg, camera)
         self.out_dir = Path(out_dir)
         self.ids: set[int] = set()
@@ -60,11 +65,11 @@ class RerunObserver(SlamObserver):
         self.logger.close()
 
 
-def make_observers(args, camera, out_dir: Path, driving: bool) -> list:
+def make_observers(args, camera, out_dir: Path, driving: bool, metres_per_unit: float = 1.0) -> list:
     """Observers asked for on the command line (--no-dense, --rerun MODE)."""
     obs: list = []
     if not getattr(args, "no_dense", False):
-        obs.append(DenseObserver(camera, out_dir, driving))
+        obs.append(DenseObserver(camera, out_dir, driving, metres_per_unit))
     mode = getattr(args, "rerun", "off")
     if mode and mode != "off":
         obs.append(RerunObserver(mode, out_dir, getattr(args, "rerun_url", None)))

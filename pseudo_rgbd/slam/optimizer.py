@@ -85,10 +85,10 @@ def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarr
     stf = st.astype(np.float64)
     th = np.where(st, chi2_stereo, chi2_mono)
     delta = np.sqrt(th)
-    obs = np.stack([uv[:, 0], uv[:, 1], np.where(st, ur, 0.0)], 1)
+    ou, ov, our = uv[:, 0], uv[:, 1], np.where(st, ur, 0.0)
     fx, fy, cx, cy, bf = K.fx, K.fy, K.cx, K.cy, K.bf
     inlier = np.ones(n, bool)
-    J = np.zeros((n, 3, 6))
+    zeros = np.zeros(n)
 
     def proj(R, t):
         Xc = Xw @ R.T + t
@@ -96,7 +96,7 @@ def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarr
         iz = 1.0 / np.where(np.abs(z) > 1e-9, z, 1e-9)
         u = fx * Xc[:, 0] * iz + cx
         v = fy * Xc[:, 1] * iz + cy
-        e = obs - np.stack([u, v, (u - bf * iz) * stf], 1)
+        e = np.stack([ou - u, ov - v, (our - (u - bf * iz)) * stf], 1)
         return e, Xc, iz
 
     for rnd in range(rounds):
@@ -114,29 +114,16 @@ def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarr
             xz, yz = x * iz, y * iz
             # rows of d(u, v, uR)/d(dt, dw) for the left perturbation Xc' = Exp(dw) Xc + dt
             a = fx * iz
-            J[:, 0, 0] = a
-            J[:, 0, 2] = -a * xz
-            J[:, 0, 3] = -fx * xz * yz
-            J[:, 0, 4] = fx * (1 + xz * xz)
-            J[:, 0, 5] = -fx * yz
+            Ju = np.stack([a, zeros, -a * xz, -fx * xz * yz, fx * (1 + xz * xz), -fx * yz], 1)
             b_ = fy * iz
-            J[:, 1, 1] = b_
-            J[:, 1, 2] = -b_ * yz
-            J[:, 1, 3] = -fy * (1 + yz * yz)
-            J[:, 1, 4] = fy * xz * yz
-            J[:, 1, 5] = fy * xz
+            Jv = np.stack([zeros, b_, -b_ * yz, -fy * (1 + yz * yz), fy * xz * yz, fy * xz], 1)
             # uR = u - bf/z: d(-bf/z)/dXc = (0, 0, bf/z^2)
             c = bf * iz * iz
-            J[:, 2, :] = J[:, 0, :]
-            J[:, 2, 2] += c
-            J[:, 2, 3] += c * y
-            J[:, 2, 4] += -c * x
-            J[:, 2, :] *= stf[:, None]
-            Jf = J.reshape(-1, 6)
-            wf = np.repeat(w, 3)
-            Jw = Jf * wf[:, None]
-            H = Jw.T @ Jf
-            g = Jw.T @ e.reshape(-1)
+            Jr = Ju + np.stack([zeros, zeros, c, c * y, -c * x, zeros], 1)
+            wr = w * stf
+            Juw, Jvw, Jrw = Ju * w[:, None], Jv * w[:, None], Jr * wr[:, None]
+            H = Juw.T @ Ju + Jvw.T @ Jv + Jrw.T @ Jr
+            g = Juw.T @ e[:, 0] + Jvw.T @ e[:, 1] + Jrw.T @ e[:, 2]
             H[np.diag_indices(6)] += 1e-9 + 1e-6 * np.diag(H)
             try:
                 dx = np.linalg.solve(H, g)
@@ -179,6 +166,7 @@ class BAProblem:
     chi2_mono: float = 5.991
     chi2_stereo: float = 7.815
     iterations: int = 10
+    depth_sigma: float = 1.0  # sigma of the uR row = depth_sigma x the level sigma (> 1: trust depth less)
 
 
 @dataclass
@@ -190,8 +178,10 @@ class BAResult:
     error_after: float
 
 
-def _stereo_noise(gtsam, sigma: float, delta: float):
-    base = gtsam.noiseModel.Isotropic.Sigma(3, sigma)
+def _stereo_noise(gtsam, sigma: float, delta: float, depth_sigma: float = 1.0):
+    """Huber noise of a (uL, uR, v) observation; the uR row's sigma is depth_sigma x sigma."""
+    base = (gtsam.noiseModel.Isotropic.Sigma(3, sigma) if depth_sigma == 1.0 else
+            gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma, depth_sigma * sigma, sigma])))
     return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(delta), base)
 
 
@@ -233,7 +223,7 @@ def _obs_chi2(p: BAProblem, poses: np.ndarray, points: np.ndarray) -> tuple[np.n
     v = p.K.fy * Xc[:, 1] / zs + p.K.cy
     st = is_stereo(p.obs_ur)
     e2 = (p.obs_uv[:, 0] - u) ** 2 + (p.obs_uv[:, 1] - v) ** 2
-    e2 = e2 + np.where(st, (p.obs_ur - (u - p.K.bf / zs)) ** 2, 0.0)
+    e2 = e2 + np.where(st, (p.obs_ur - (u - p.K.bf / zs)) ** 2, 0.0) / p.depth_sigma**2
     return e2 * p.obs_inv_sigma2, z
 
 
@@ -253,7 +243,7 @@ def local_bundle_adjustment(p: BAProblem) -> BAResult:
     sig = 1.0 / np.sqrt(p.obs_inv_sigma2)
     d_s, d_m = float(np.sqrt(p.chi2_stereo)), float(np.sqrt(p.chi2_mono))
     levels = np.unique(np.round(sig, 6))
-    noise_s = {s: _stereo_noise(gtsam, float(s), d_s) for s in levels}
+    noise_s = {s: _stereo_noise(gtsam, float(s), d_s, p.depth_sigma) for s in levels}
     noise_m = {s: _mono_noise(gtsam, float(s), d_m) for s in levels}
     fixed_noise = gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)
     chi2_0, _ = _obs_chi2(p, p.poses, p.points)

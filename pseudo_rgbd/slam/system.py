@@ -33,7 +33,7 @@ from ..geometry.transforms import inv_T
 from ..io.frame import FrameData
 from .config import SlamConfig
 from .depth_source import DepthSource
-from .frame import Frame
+from .frame import Frame, edge_masked_depth
 from .keyframe import KeyFrame
 from .local_mapping import LocalMapping
 from .map import Map
@@ -97,6 +97,7 @@ class _Prepared:
     fd: FrameData
     image: np.ndarray
     depth: np.ndarray
+    depth_kp: np.ndarray | None
     feats: object
     T_rel: np.ndarray | None
     t_depth: float
@@ -139,7 +140,11 @@ class System:
         self.sx = tw / camera.width
         self.size = (tw, th)
         # bf is given at the native resolution; it scales with fx. Sensor depth may use its own bf.
-        bf = cfg.sensor_bf if (getattr(depth_source, "name", "") == "sensor" and cfg.sensor_bf > 0) else cfg.bf
+        sensor = getattr(depth_source, "name", "") == "sensor"
+        bf = cfg.sensor_bf if (sensor and cfg.sensor_bf > 0) else cfg.bf
+        if sensor:  # metric sensor depth: its own trust in local BA
+            cfg = cfg.replace(ba_depth_sigma=cfg.sensor_ba_depth_sigma)
+            self.cfg = cfg
         self.bf = bf * self.sx
         self.th_depth_m = cfg.th_depth * bf / camera.fx  # ThDepth * b: depth units
         self.K = Intrinsics(self.cam.fx, self.cam.fy, self.cam.cx, self.cam.cy, self.bf)
@@ -181,6 +186,7 @@ class System:
         if img.shape[1] != self.size[0]:
             img = cv2.resize(img, self.size, interpolation=cv2.INTER_AREA)
         D = self.depth(fd, self.size)
+        D_kp = edge_masked_depth(D, self.cfg.depth_edge_radius, self.cfg.depth_edge_ratio) if D is not None else None
         t_depth = time.perf_counter() - t
         t = time.perf_counter()
         T_rel = self.motion.relative_net(fd.image, prev_image)
@@ -189,7 +195,7 @@ class System:
         gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img
         feats = self.extractor.extract(gray, self.cam)
         t_feat = time.perf_counter() - t
-        return _Prepared(fd, img, D, feats, T_rel, t_depth, t_pose, t_feat)
+        return _Prepared(fd, img, D, D_kp, feats, T_rel, t_depth, t_pose, t_feat)
 
     def process(self, fd: FrameData) -> FrameRecord:
         """Track one input frame (prepare + track); returns its record."""
@@ -222,7 +228,7 @@ class System:
         else:
             T_pred = fd.pose_gt.copy() if (fd.pose_gt is not None and cfg.init_from_gt) else np.eye(4)
         f = Frame(self._n, fd.index, fd.timestamp, self.cam, prep.feats, prep.depth, self.bf, self.th_depth_m,
-                  cfg.min_depth, prep.image)
+                  cfg.min_depth, prep.image, kp_depth_map=prep.depth_kp)
         res = tr.track(f, T_pred)
         if not res.tracked or last is None or not last.tracked:
             self.motion.reset()  # lost / just relocalised: no velocity to trust (ORB-SLAM2 clears it)

@@ -32,6 +32,9 @@ class LoopConfig:
     covis_neighbors: int = 10  # best covisibles accumulated per candidate (ORB-SLAM2: 10)
     common_ratio: float = 0.8  # candidates share > this x the most shared words (ORB-SLAM2: 0.8)
     retain_ratio: float = 0.75  # groups kept above this x the best accumulated score (ORB-SLAM2: 0.75)
+    jump_check: bool = False  # verify a keyframe sharing no point with its predecessor (tracking jumped) and join them
+    jump_min_deg: float = 1.0  # ... correct only when the measured relative pose differs by more than this rotation
+    jump_min_rel: float = 0.05  # ... or this fraction of the keyframe's median depth in translation
     # --- verification
     matcher: str = _V.matcher
     bow_ratio: float = _V.bow_ratio

@@ -11,6 +11,12 @@ neighbourhood (or its whole map segment, when the loop joins two segments) is mo
 transform, the essential graph is optimised with the candidate fixed, map points follow their
 reference keyframes, duplicated points are fused. ``epoch`` increases with every correction so
 that a local BA solved on an older snapshot can be discarded.
+
+Jumps (``jump_check``): a new keyframe that shares no map point with its predecessor means tracking
+jumped (relocalised into an older part of the map, which place recognition then never offers as a
+loop candidate because it is covisible, or started a new segment). The two keyframes are verified
+like a loop candidate and, when they match and their poses disagree, the predecessor's side is
+corrected onto the new keyframe's exactly as a loop (event kind "join"; not counted in n_loops).
 """
 
 from __future__ import annotations
@@ -45,6 +51,7 @@ class LoopEvent:
     error_after: float
     n_keyframes: int
     wall_s: float
+    kind: str = "loop"  # "loop" (place recognition) or "join" (keyframe vs its predecessor after a jump)
 
 
 def keyframe_features(kf, points, nodes: np.ndarray | None) -> KeyframeFeatures:
@@ -116,7 +123,13 @@ class LoopCloser:
     # ------------------------------------------------------------------------------ interface
     @property
     def n_loops(self) -> int:
-        return len(self.events)
+        """Loops closed by place recognition."""
+        return sum(e.kind == "loop" for e in self.events)
+
+    @property
+    def n_joins(self) -> int:
+        """Jumps of tracking closed against the previous keyframe (see the module docstring)."""
+        return sum(e.kind == "join" for e in self.events)
 
     @property
     def idle(self) -> bool:
@@ -190,6 +203,12 @@ class LoopCloser:
                 return None
             covis = {k.id: dict(k.covis) for k in self.map.keyframes.values() if not k.bad}
             n_kfs = len(covis)
+        if cfg.loop_closing and cfg.jump_check:
+            ev = self._jump_check(kf, nodes)
+            if ev is not None:
+                with self.db.lock:
+                    self.db.add(kf.id, bow)
+                return ev
         with self.db.lock:
             skip = (not cfg.loop_closing or n_kfs < cfg.min_keyframes
                     or kf.id < self.last_loop_kf + cfg.min_gap_after_loop)
@@ -221,8 +240,42 @@ class LoopCloser:
                     return ev
         return None
 
+    def _jump_check(self, kf, nodes) -> LoopEvent | None:
+        """Verify kf against its predecessor when they share no map point; correct the predecessor's
+        side (its neighbourhood, or its whole segment) onto kf if the measured relative pose disagrees
+        with the estimate by more than jump_min_deg / jump_min_rel x kf's median depth."""
+        cfg = self.cfg
+        m = self.map
+        with m.lock:
+            if kf.bad:
+                return None
+            before = [k for k, o in m.keyframes.items() if k < kf.id and not o.bad]
+            if not before:
+                return None
+            prev = m.keyframes[max(before)]
+            if prev.id in kf.covis or kf.id in prev.covis:
+                return None
+            fp = keyframe_features(prev, m.points, self.bow_of(prev)[1])
+            fk = keyframe_features(kf, m.points, nodes)
+            T_est = inv_T(kf.T_wc) @ prev.T_wc
+            size = (kf.camera.width, kf.camera.height)
+            K = kf.camera.K
+        res = verify_loop(fp, fk, K, size, self.verify_params)
+        if not res.ok:
+            return None
+        D = inv_T(T_est) @ res.T_cand_cur
+        ang = np.degrees(np.arccos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1.0, 1.0)))
+        z = fk.Xc[np.isfinite(fk.Xc[:, 2]), 2]
+        depth = float(np.median(z)) if len(z) else 1.0
+        if ang < cfg.jump_min_deg and np.linalg.norm(D[:3, 3]) < cfg.jump_min_rel * depth:
+            return None  # consistent already: nothing to correct
+        last = self.last_loop_kf
+        ev = self.correct(prev, kf, res, kind="join")
+        self.last_loop_kf = last  # a join does not hold back place-recognition loops
+        return ev
+
     # ------------------------------------------------------------------------------ correction
-    def correct(self, kf, cand, res: VerifyResult) -> LoopEvent | None:
+    def correct(self, kf, cand, res: VerifyResult, kind: str = "loop") -> LoopEvent | None:
         """Close the loop kf -> cand with T_cand_cur from verification (ORB-SLAM2 CorrectLoop, SE(3)).
 
         1. the current keyframe's neighbourhood M (its whole segment when the loop joins two
@@ -309,7 +362,7 @@ class LoopCloser:
             self.epoch += 1
             self.last_loop_kf = kf.id
         ev = LoopEvent(kf.id, cand.id, res.T_cand_cur, res.n_inliers, merged, pg.error_before, pg.error_after,
-                       len(ids), time.perf_counter() - t0)
+                       len(ids), time.perf_counter() - t0, kind)
         self.events.append(ev)
         return ev
 

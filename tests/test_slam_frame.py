@@ -1,0 +1,27 @@
+"""Keypoint depth next to depth edges (edge_masked_depth) and the run's --set / sensor-motion defaults."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pseudo_rgbd.slam.config import SlamConfig
+from pseudo_rgbd.slam.frame import edge_masked_depth
+
+
+def test_edge_masked_depth_drops_pixels_near_edges_and_holes():
+    d = np.full((40, 60), 2.0, np.float32)
+    d[:, 30:] = 4.0  # a depth step at u = 30
+    d[5, 5] = 0.0  # a hole
+    m = edge_masked_depth(d, 2, 1.1)
+    assert (m[:, 28:32] == 0).all()  # within 2 px of the step
+    assert (m[:, 20:27] == 2.0).all() and (m[:, 33:50] == 4.0).all()
+    assert (m[3:8, 3:8] == 0).all() and m[10, 10] == 2.0
+    # a gentle slope (ratio below the threshold over the window) keeps its depth
+    slope = np.tile(np.linspace(2.0, 2.2, 60, dtype=np.float32), (40, 1))
+    assert (edge_masked_depth(slope, 2, 1.1) > 0).all()
+    assert edge_masked_depth(d, 0, 1.1) is d  # off
+
+
+def test_slam_config_from_dict_override_types():
+    cfg = SlamConfig.from_dict({**SlamConfig().to_dict(), "depth_edge_radius": 3, "bf": 60})
+    assert cfg.depth_edge_radius == 3 and cfg.bf == 60

@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# SC-Depth V1 / V2 / V3 on 7-Scenes redkitchen (issue: V2 ARN and V3 pseudo-depth): for each shipped model
+# models/7scenes{,-v2,-v3}, `eval depth` on the held-out frames 800:1000:5 (median-scaled, cap 10 m) and
+# `eval consistency` (one global scale), written to models/NAME/eval_depth_800-1000-5.json and
+# eval_consistency_800-1000-5.json; then the validation AbsRel of each training log (frames 800:1000:10) at
+# equal iterations, and the trained ARN's residual rotation against the dataset poses (tools/arn_residual.py).
+#   tools/compare_versions.sh [ITERATION]     (default 2500: the iteration the V2/V3 models were stopped at)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PY:-.venv/bin/python}
+IT=${1:-2500}
+DATA=${PSEUDO_RGBD_DATA:-../shared/data}/7scenes-redkitchen
+export OMP_WAIT_POLICY=PASSIVE
+for m in 7scenes 7scenes-v2 7scenes-v3; do
+  $PY -m pseudo_rgbd eval depth --model "models/$m" --data "$DATA" --frames 800:1000:5 --max-depth 10 \
+    --json "models/$m/eval_depth_800-1000-5.json" --threads 1 > /dev/null 2>&1
+  $PY -m pseudo_rgbd eval consistency --model "models/$m" --data "$DATA" --frames 800:1000:5 \
+    --json "models/$m/eval_consistency_800-1000-5.json" --threads 1 > /dev/null 2>&1
+done
+$PY - "$IT" <<'PY'
+import json, sys
+from pathlib import Path
+it = int(sys.argv[1])
+print(f"{'model':12} {'iters':>5} {'AbsRel':>7} {'d1':>6} {'scale_cv':>8} {'fitness':>7} | val AbsRel @<= {it} (log)")
+for m in ("7scenes", "7scenes-v2", "7scenes-v3"):
+    d = Path("models") / m
+    e = json.loads((d / "eval_depth_800-1000-5.json").read_text())
+    c = json.loads((d / "eval_consistency_800-1000-5.json").read_text())
+    recs = [json.loads(l) for l in (d / "metrics.jsonl").read_text().splitlines()]
+    val = [r for r in recs if r.get("type") == "val" and "abs_rel" in r]
+    at = [r for r in val if r["iteration"] <= it]
+    last = max(r["iteration"] for r in recs if "iteration" in r)
+    v = f"{at[-1]['abs_rel']:.4f} (it {at[-1]['iteration']})" if at else "n/a"
+    print(f"{m:12} {last:5d} {e['abs_rel']:7.4f} {e['a1']:6.4f} {c['scale_cv']:8.4f} {c['fitness']:7.4f} | {v}")
+PY
+if [ -f runs/7scenes-v2/last.ckpt ]; then
+  $PY tools/arn_residual.py runs/7scenes-v2/last.ckpt --json models/7scenes-v2/arn_residual_rotation.json
+fi
