@@ -10,23 +10,26 @@ import yaml
 from .errors import ConfigError
 
 
-def fill_flat_dataclass(cls, d: dict | None, source: str):
-    """An instance of the flat dataclass ``cls`` with the keys of ``d`` set, each coerced to its default's type.
+def fill_flat_dataclass(cls, d: dict | None, source: str, base=None, nullable: tuple = ()):
+    """An instance of the flat dataclass ``cls`` (a copy of ``base``, default ``cls()``) with the keys of ``d``
+    set, each coerced to its default's type; keys in ``nullable`` are floats or None.
 
     Unknown keys and values of the wrong type raise ConfigError naming ``source`` and the key.
     """
-    cfg = cls()
+    cfg = dataclasses.replace(base) if base is not None else cls()
     names = {f.name for f in dataclasses.fields(cls)}
     for k, v in (d or {}).items():
         if k not in names:
             raise ConfigError(f"{source}: unknown key '{k}' (expected one of {', '.join(sorted(names))})")
         default = getattr(cfg, k)
         try:
-            if isinstance(default, bool):
+            if k in nullable:
+                v = None if v is None else float(v)
+            elif isinstance(default, bool):
                 if not isinstance(v, bool):
                     raise ValueError
             elif isinstance(default, int):
-                if float(v) != int(v):
+                if isinstance(v, bool) or float(v) != int(v):
                     raise ValueError
                 v = int(v)
             elif isinstance(default, float):

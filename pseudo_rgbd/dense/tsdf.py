@@ -20,13 +20,14 @@ from __future__ import annotations
 import logging
 import time
 import zlib
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from ..camera import Camera
 from ..errors import ConfigError
+from ..flat_config import fill_flat_dataclass
 from ..geometry.transforms import inv_T, rotation_angle
 
 log = logging.getLogger(__name__)
@@ -92,30 +93,7 @@ class DenseConfig:
         if preset not in ("indoor", "driving"):
             raise ConfigError(f"{source}: field 'preset': expected 'indoor' or 'driving', got {preset!r}")
         base = DenseConfig.indoor() if preset == "indoor" else DenseConfig.driving()
-        names = {f.name: f for f in fields(DenseConfig)}
-        kw = {}
-        for k, v in d.items():
-            if k not in names:
-                raise ConfigError(f"{source}: unknown field '{k}'; expected one of {', '.join(sorted(names))}, preset")
-            ref = getattr(base, k)
-            try:
-                if k == "consistency_threshold":
-                    v = None if v is None else float(v)
-                elif isinstance(ref, bool):
-                    if not isinstance(v, bool):
-                        raise TypeError
-                elif isinstance(ref, int):
-                    if isinstance(v, bool) or int(v) != v:
-                        raise TypeError
-                    v = int(v)
-                elif isinstance(ref, float):
-                    v = float(v)
-                elif isinstance(ref, str):
-                    v = str(v)
-            except (TypeError, ValueError):
-                raise ConfigError(f"{source}: field '{k}': expected {type(ref).__name__}, got {v!r}") from None
-            kw[k] = v
-        cfg = replace(base, **kw)
+        cfg = fill_flat_dataclass(DenseConfig, d, source, base=base, nullable=("consistency_threshold",))
         cfg.validate(source)
         return cfg
 
