@@ -6,7 +6,9 @@ loop_closing: true          # detect and close loops at all
 vocabulary: ""              # ORB vocabulary .npz; "" = the shipped models/vocab/orb_k10_L5.npz
 min_keyframes: 10           # no loop detection before the map has this many keyframes (ORB-SLAM2: 10)
 min_gap_after_loop: 10      # keyframes between two loop closures (ORB-SLAM2: 10)
-consistency: 3              # a candidate must be consistent with the candidates of this many previous keyframes (ORB-SLAM2: 3)
+consistency: 2              # a candidate must be consistent with the candidates of this many previous keyframes (ORB-SLAM2: 3; 2 closes short revisits, verification rejects false ones)
+min_loop_age: 10            # a candidate of the same map segment is at least this many keyframes older than the current one (tracking jumps are no loops)
+min_score_hops: 2           # candidates must beat the lowest score of the keyframes up to this many covisibility hops away (ORB-SLAM2: 1; sparser graph here)
 covis_neighbors: 10         # best covisible keyframes whose scores are accumulated per candidate (ORB-SLAM2: 10)
 common_ratio: 0.8           # candidates share more than this x the most shared words (ORB-SLAM2: 0.8)
 retain_ratio: 0.75          # candidate groups kept above this x the best accumulated score (ORB-SLAM2: 0.75)
@@ -27,6 +29,7 @@ min_ransac_inliers: 20      # RANSAC inliers needed before the guided search (OR
 guided_radius: 10.0         # window (px) of the guided search by projection (ORB-SLAM2: 10)
 guided_max_dist: 100        # Hamming distance accepted by the guided search (ORB-SLAM2 TH_HIGH: 100)
 min_inliers: 50             # final inliers (distinct keypoint positions) to accept a loop (ORB-SLAM2: 40)
+verify_refine: pnp          # final loop transform: pnp (current keypoints reprojected from the candidate's points; learned depth is noisy) or 3d (3D-3D refit)
 ransac_iterations: 500      # 3-point hypotheses at most (stops earlier at 99.9 % confidence)
 ransac_th_px: 3.0           # inlier: reprojection error below this in both images (px; ORB-SLAM2 sqrt(9.21))
 ransac_th_depth_rel: 0.1    # inlier: predicted depth within this fraction of the measured depth
@@ -38,6 +41,7 @@ pg_sigma_trans_rel: 0.02    # ... plus this fraction of the edge length
 pg_huber_k: 3.0             # Huber threshold on the whitened edge error (sigmas)
 pg_iterations: 20           # Levenberg-Marquardt iterations (ORB-SLAM2 essential graph: 20)
 pg_min_covis: 100           # covisibility edges between keyframes sharing at least this many points (ORB-SLAM2: 100)
+global_ba: true             # after a loop correction, bundle-adjust the whole map segment in the loop thread (ORB-SLAM2 global BA)
 fuse_points: true           # merge the loop's duplicated map points into the old ones
 
 # --- relocalisation (PnP RANSAC against candidate keyframes' map points)

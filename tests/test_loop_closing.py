@@ -54,17 +54,19 @@ def _observe(Xw, desc, T_wc, rng):
     return idx, uv[idx] + rng.normal(0, 0.5, (len(idx), 2)), z[idx] * (1 + rng.normal(0, 0.005, len(idx))), d
 
 
-@pytest.mark.parametrize("lost_at", [None, 18])
-def test_loop_closer_detects_verifies_and_corrects_a_drifting_loop(lost_at):
+@pytest.mark.parametrize("lost_at,hops", [(None, 1), (18, 1), (None, 2)])
+def test_loop_closer_detects_verifies_and_corrects_a_drifting_loop(lost_at, hops):
     """lost_at: tracking is lost there and a new map segment starts at a wrong pose (0.5 m, 20 deg
-    off); the loop must then join the segments."""
+    off); the loop must then join the segments. hops: min_score_hops (ORB-SLAM2: 1; shipped: 2, which
+    detects this loop two keyframes earlier, 40 deg short of the lap, where the pose graph removes
+    less of the biased drift: the map error drops 1.6x instead of 3x)."""
     rng = np.random.default_rng(0)
     Xw, desc = _room(rng)
     n_lap, n_kf = 36, 46
     vocab = train_vocabulary(np.concatenate([desc, desc ^ 1, desc ^ 2]), np.arange(3 * len(desc)) // 300,
                              k=10, levels=3, seed=0)
     m = Map()
-    closer = LoopCloser(vocab, m, LoopConfig(), threaded=False)
+    closer = LoopCloser(vocab, m, LoopConfig(min_score_hops=hops), threaded=False)
     drift = make_T(so3_exp([0, np.deg2rad(0.6), 0]), [0.01, 0.0, 0.01])  # per keyframe: yaw + translation bias
     T_est = _pose(0, n_lap)
     created_at: dict[int, tuple[int, int]] = {}  # world point -> (map point id, keyframe that created it)
@@ -141,13 +143,13 @@ def test_loop_closer_detects_verifies_and_corrects_a_drifting_loop(lost_at):
             T_drift = make_T(so3_exp([0, 0, np.deg2rad(20)]), [0.5, -0.3, 0.0]) @ T_drift
     err_before = np.linalg.norm(T_drift[:3, 3] - true_poses[ev.kf_id][:3, 3])
     assert err_before > 0.3
-    assert err_after < err_before / 5
+    assert err_after < err_before / 5, (err_after, err_before)
     # duplicated points of the revisited place were fused into the old ones
     assert fused >= 40
     assert closer.epoch == closer.n_loops
     # map points moved with their keyframes: the map as a whole is much closer to the truth
     # (two segments: the seam where tracking was lost keeps its error until another loop links it)
-    assert point_err_after < point_err_before / (3.0 if lost_at is None else 1.5)
+    assert point_err_after < point_err_before / (3.0 if lost_at is None and hops == 1 else 1.5)
     if lost_at is not None:
         with m.lock:
             assert {k.segment for k in m.keyframes.values()} == {0}

@@ -108,3 +108,14 @@ def test_database_finds_the_revisited_view_of_a_synthetic_loop():
     nearest = min(dist, key=dist.get)
     assert res[0].kf_id == nearest
     assert res[0].score > 1.5 * res[len(res) // 2].score
+
+
+def test_covisible_within_hops():
+    from pseudo_rgbd.slam.loop.loop_closing import covisible_within
+
+    chain = {0: {1: 50}, 1: {0: 50, 2: 40}, 2: {1: 40, 3: 30}, 3: {2: 30}, 9: {}}
+    assert covisible_within(chain, 0, 1) == {1}
+    assert covisible_within(chain, 0, 2) == {1, 2}
+    assert covisible_within(chain, 1, 2) == {0, 2, 3}
+    assert covisible_within(chain, 0, 0) == set()
+    assert covisible_within(chain, 9, 3) == set()

@@ -125,3 +125,24 @@ def test_bow_matching_only_pairs_features_of_the_same_node():
     assert len(ia) == 250 and (ia == ib).all() and (d == 1).all()
     ja, jb, _ = match_bruteforce(da, db)
     assert len(ja) == 300 and (ja == jb).all()
+
+
+def test_reprojection_refinement_beats_the_3d_fit_with_noisy_depth():
+    """Learned depth errs by several per cent: the 3D-3D refit inherits that error, the reprojection
+    refinement (verify_refine: pnp) pins the pose with the pixels. Same views, both settings."""
+    errs = {"3d": [], "pnp": []}
+    for seed in range(4):
+        Xw, desc = _scene(seed)
+        T_wa = make_T(so3_exp([0.0, 0.2, 0.0]), [0.1, 0.0, -0.2])
+        T_wb = make_T(so3_exp([0.05, 0.45, -0.03]), [0.5, 0.1, 0.1])
+        rng = np.random.default_rng(10 + seed)
+        fa, _ = _view(Xw, desc, T_wa, rng, depth_noise=0.03)
+        fb, _ = _view(Xw, desc, T_wb, rng, depth_noise=0.03)
+        for mode in errs:
+            r = verify_loop(fa, fb, K, SIZE, VerifyParams(matcher="bruteforce", refine=mode))
+            assert r.ok, (mode, r.stage, r.n_inliers)
+            errs[mode].append(_pose_err(r.T_cand_cur, inv_T(T_wb) @ T_wa))
+    e3, ep = np.array(errs["3d"]), np.array(errs["pnp"])
+    print("translation error 3d %.4f pnp %.4f m; rotation 3d %.3f pnp %.3f deg" % (e3[:, 0].mean(), ep[:, 0].mean(), e3[:, 1].mean(), ep[:, 1].mean()))
+    assert ep[:, 0].mean() < 0.5 * e3[:, 0].mean(), (ep, e3)
+    assert ep[:, 1].mean() < e3[:, 1].mean(), (ep, e3)

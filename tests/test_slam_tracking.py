@@ -40,3 +40,28 @@ def test_tracks_synthetic_room_with_exact_depth():
     D = seq[0].depth
     dz = np.abs(D[np.rint(uv[ok, 1]).astype(int), np.rint(uv[ok, 0]).astype(int)] - z[ok])
     assert ok.sum() > 200 and np.median(dz) < 0.02
+
+
+def test_global_ba_refits_every_keyframe_of_the_segment():
+    """After a loop, global_ba re-fits the whole map segment to its observations: keyframe poses
+    scrambled by 5 cm / 1 deg (except keyframe 0, the gauge) come back to the tracked solution."""
+    from pseudo_rgbd.geometry.transforms import make_T, so3_exp
+
+    seq = synth.generate("room", 300, 320, 240).select("0:40")
+    cfg = SlamConfig.from_yaml(default_config_path("tum")).replace(local_mapping_thread=False, ba_process=False)
+    system = System(seq.camera, cfg, SensorDepth())
+    system.run(seq, progress=False)
+    m = system.map
+    kfs = sorted(m.good_keyframes(), key=lambda k: k.id)
+    assert len(kfs) >= 4
+    ref = {k.id: k.T_wc.copy() for k in kfs}
+    rng = np.random.default_rng(0)
+    for k in kfs[1:]:
+        k.T_wc = make_T(so3_exp(rng.normal(0, np.deg2rad(1.0), 3)), rng.normal(0, 0.05, 3)) @ k.T_wc
+    before = max(np.linalg.norm(k.T_wc[:3, 3] - ref[k.id][:3, 3]) for k in kfs)
+    assert system.local_mapping.global_ba(kfs[-1], system.closer.epoch)
+    after = max(np.linalg.norm(k.T_wc[:3, 3] - ref[k.id][:3, 3]) for k in kfs)
+    assert before > 0.05 and after < 0.01, (before, after)
+    assert system.local_mapping.n_global_ba == 1
+    # a loop corrected meanwhile (epoch changed): the result is discarded
+    assert not system.local_mapping.global_ba(kfs[-1], system.closer.epoch - 1)

@@ -10,7 +10,8 @@ plus frames.json: index and timestamp of every processed frame, in trajectory.tu
 Cases and goals:
 - 7s-loop / 7s-noloop: 7-Scenes redkitchen, models/7scenes, with / without loop closing:
   loops >= 1 and ATE Sim(3) (loop) < ATE Sim(3) (no loop).
-- room-loop / room-noloop: synthetic room (ROOM_FRAMES frames, seed ROOM_SEED) with models/synthetic:
+- room-loop / room-noloop: synthetic room (ROOM_FRAMES frames, seed ROOM_SEED) with models/synthetic and
+  the demo's SLAM overrides (cmd_demo.SYNTHETIC_SLAM_SET):
   loops >= 1 and end-to-start drift (no loop) / drift (loop) >= 5. End-to-start drift: the whole
   estimate is Sim(3)-aligned to the GT (Umeyama on all positions); E = inv(P_first) P_last (aligned
   estimate), G = inv(Q_first) Q_last (GT); drift = |translation of inv(G) E| in metres (rotation
@@ -38,6 +39,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from pseudo_rgbd.cli.cmd_demo import SYNTHETIC_SLAM_SET  # noqa: E402
 from pseudo_rgbd.paths import MODELS_DIR, data_dir  # noqa: E402
 
 PY = sys.executable
@@ -66,8 +68,10 @@ def cases(out: Path) -> list[dict]:
     return [
         dict(name="7s-loop", input=s7, args=m7, group="7s"),
         dict(name="7s-noloop", input=s7, args=m7 + ["--no-loop"], group="7s"),
-        dict(name="room-loop", synth=room, args=["--model", str(MODELS_DIR / "synthetic")], group="room"),
-        dict(name="room-noloop", synth=room, args=["--model", str(MODELS_DIR / "synthetic"), "--no-loop"],
+        dict(name="room-loop", synth=room, args=["--model", str(MODELS_DIR / "synthetic"), "--set",
+             *SYNTHETIC_SLAM_SET], group="room"),
+        dict(name="room-noloop", synth=room, args=["--model", str(MODELS_DIR / "synthetic"), "--no-loop", "--set",
+             *SYNTHETIC_SLAM_SET],
              group="room"),
         dict(name="kitti07", input=k07, args=["--frames", "0:160", "--model", str(MODELS_DIR / "kitti")],
              group="false"),

@@ -49,6 +49,7 @@ max_local_keyframes: 40    # size of the local map of tracking (keyframes)
 # --- keyframes
 kf_ref_ratio: 0.9          # insert when tracked < ratio x points tracked by the reference keyframe
                            # (ORB-SLAM2: 0.9 mono, 0.75 RGB-D; 0.9 gave the lower 7-Scenes ATE here)
+kf_weak_ratio: 0.0         # ... or when tracked < this x all the reference keyframe's points (0 = off, ORB-SLAM2; learned depth: few points are shared)
 kf_close_tracked: 100      # ... or when fewer close points than this are tracked
 kf_close_untracked: 70     # ... and more than this many close points could be added
 kf_min_frames: 0           # min frames between keyframes (when local mapping is idle)
@@ -63,6 +64,7 @@ ba_process: true           # solve local BA in a worker process (GTSAM holds the
 ba_window: 10              # keyframes optimised by local BA (covisible window); observers outside are fixed
 ba_iterations: 10          # Levenberg-Marquardt iterations (two passes of half)
 ba_max_points: 3000        # max points in one local BA (most observed first)
+global_ba_max_points: 20000 # max points of the BA over the whole map segment after a loop (loop.yaml global_ba)
 # ba_depth_sigma: local BA, network depth: sigma of the uR (depth) row = this x the level sigma. Predicted depth
 # is not consistent between keyframes (models/7scenes: per-keyframe scale spread p10-p90 5.8-7.8), and BA that
 # trusts it like a sensor bends the keyframes: 10 measured ATE 0.209 -> 0.120 m (Sim(3), 7-Scenes 1000 frames,

@@ -20,6 +20,12 @@ from ..paths import MODELS_DIR
 DEMO_SEED = 0  # models/synthetic is trained on seeds >= 1
 DEMO_FRAMES = 300
 DEMO_SIZE = (320, 240)
+# SLAM overrides for models/synthetic: its small network (128x96, AbsRel ~0.26) re-detects few of a
+# keyframe's points, so ORB-SLAM2's keyframe rule (points seen by >= 2 keyframes) fires late and the
+# lap ends with too few keyframes to close its loop. Measured on the demo video (3 runs each):
+# ATE 0.086-0.094 m with this, 0.126-0.187 m without. On 7-Scenes it costs accuracy, so it is not a
+# default of configs/slam/tum.yaml.
+SYNTHETIC_SLAM_SET = ["kf_weak_ratio=0.3"]
 
 
 def register(sub) -> None:
@@ -55,7 +61,7 @@ def run_demo(args) -> int:
 
     run_args = [str(out / "video.mp4"), "--calib", str(out / "cam.yaml"), "--out", str(out), "--rerun", args.rerun]
     if args.depth == "net":
-        run_args += ["--model", str(args.model)]
+        run_args += ["--model", str(args.model), "--set", *SYNTHETIC_SLAM_SET]
     else:  # the TUM folder written beside the video carries the exact depth
         run_args = [str(out), "--depth", "sensor", "--out", str(out), "--rerun", args.rerun]
     print("[demo] pseudo-rgbd run " + " ".join(run_args))

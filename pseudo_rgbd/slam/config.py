@@ -53,6 +53,7 @@ class SlamConfig:
     max_local_keyframes: int = 40  # keyframes forming the local map of tracking
     # --- keyframes
     kf_ref_ratio: float = 0.9  # new keyframe when tracked points < ratio x points of the reference keyframe
+    kf_weak_ratio: float = 0.0  # ... or when tracked points < this x all the reference keyframe's points (0 = off, ORB-SLAM2)
     kf_close_tracked: int = 100  # ... or when fewer than this many close points are tracked
     kf_close_untracked: int = 70  # ... and more than this many close points are not
     kf_min_frames: int = 0  # frames between keyframes at least (when local mapping is idle)
@@ -65,6 +66,7 @@ class SlamConfig:
     ba_process: bool = True  # solve local BA in a worker process (GTSAM holds the GIL; a process never blocks tracking)
     ba_window: int = 10  # covisible keyframes optimised by local BA (the rest that see the points are fixed)
     ba_iterations: int = 10  # Levenberg-Marquardt iterations of local BA
+    global_ba_max_points: int = 20000  # cap on the points of the BA over a whole map segment after a loop
     ba_max_points: int = 3000  # cap on the points in one local BA (the most observed kept)
     ba_depth_sigma: float = 1.0  # local BA, network depth: sigma of the uR (depth) row = this x the level sigma (>1: trust less)
     sensor_ba_depth_sigma: float = 1.0  # the same for sensor depth (--depth sensor)

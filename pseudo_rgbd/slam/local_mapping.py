@@ -39,7 +39,9 @@ class LocalMapping:
         self._pool = None
         self._recent: list[int] = []  # recently created map points under test
         self.ba_time_s = 0.0
+        self.global_ba_s = 0.0
         self.n_ba = 0
+        self.n_global_ba = 0
         self.n_kf_culled = 0
         self.n_pt_culled = 0
         self.error: BaseException | None = None
@@ -235,11 +237,18 @@ class LocalMapping:
             self._fuse(n, own)
         m.update_connections(kf)
 
-    def _snapshot(self, kf: KeyFrame) -> tuple[BAProblem, list[int], np.ndarray, list[tuple[int, int]]] | None:
+    def _snapshot(self, kf: KeyFrame, window: list[int] | None = None, max_points: int | None = None
+                  ) -> tuple[BAProblem, list[int], np.ndarray, list[tuple[int, int]]] | None:
+        """BA problem over kf and its best covisibles (or the keyframes ``window``); keyframes outside
+        that see its points are fixed, and so is keyframe 0. Call under the map lock."""
         cfg = self.cfg
         m = self.map
         pts = m.points
-        local = [kf.id] + [k for k in kf.best_covisibles(cfg.ba_window - 1) if not m.keyframes[k].bad]
+        if window is None:
+            local = [kf.id] + [k for k in kf.best_covisibles(cfg.ba_window - 1) if not m.keyframes[k].bad]
+        else:
+            local = [k for k in window if not m.keyframes[k].bad]
+        max_points = cfg.ba_max_points if max_points is None else max_points
         if len(local) < 2 and kf.id == 0:
             return None
         ids = np.unique(np.concatenate([m.keyframes[k].mp for k in local]))
@@ -247,9 +256,9 @@ class LocalMapping:
         ids = ids[~pts.bad[ids]]
         if len(ids) == 0:
             return None
-        if len(ids) > cfg.ba_max_points:
+        if len(ids) > max_points:
             nobs = np.array([len(pts.obs[p]) for p in ids.tolist()])
-            ids = ids[np.argsort(-nobs, kind="stable")[: cfg.ba_max_points]]
+            ids = ids[np.argsort(-nobs, kind="stable")[: max_points]]
         local_set = set(local)
         kf_rows: dict[int, int] = {k: i for i, k in enumerate(local)}
         fixed_kfs: list[int] = []
@@ -299,11 +308,35 @@ class LocalMapping:
         with self.map.lock:
             snap = self._snapshot(kf)
             epoch = self.closer.epoch if self.closer is not None else 0
+        if snap is not None:
+            self._solve_and_apply(snap, epoch)
+
+    def global_ba(self, kf: KeyFrame, epoch: int) -> bool:
+        """BA over every keyframe of kf's map segment (ORB-SLAM2 runs it after a loop correction: the
+        pose graph only spreads the loop error, BA re-fits the map to its observations). Keyframe 0
+        (or the keyframes of other segments seeing the points) hold the gauge; up to
+        global_ba_max_points points. Blocking (call from the loop-closing thread); applied only if no
+        other loop was corrected meanwhile (``epoch``). Returns whether it was applied."""
+        with self.map.lock:
+            if kf.bad:
+                return False
+            window = sorted(k for k, o in self.map.keyframes.items() if not o.bad and o.segment == kf.segment)
+            snap = self._snapshot(kf, window, self.cfg.global_ba_max_points)
         if snap is None:
-            return
+            return False
+        t0 = time.perf_counter()
+        ok = self._solve_and_apply(snap, epoch)
+        self.global_ba_s += time.perf_counter() - t0
+        self.n_global_ba += int(ok)
+        return ok
+
+    def _solve_and_apply(self, snap, epoch: int) -> bool:
+        """Solve a BA snapshot (in the worker process when there is one) and write poses, points and
+        outlier observations back, unless a loop correction happened since ``epoch``."""
         prob, order, pt_ids, obs_keys = snap
-        if self._pool is not None:
-            res: BAResult = self._pool.solve(prob)
+        pool = self._pool
+        if pool is not None:
+            res: BAResult = pool.solve(prob)
         else:
             res = local_bundle_adjustment(prob)
         self.n_ba += 1
@@ -311,7 +344,7 @@ class LocalMapping:
         pts = m.points
         with m.lock:
             if self.closer is not None and self.closer.epoch != epoch:
-                return  # a loop was corrected meanwhile: this BA would undo it
+                return False  # a loop was corrected meanwhile: this BA would undo it
             for r, k in enumerate(order):
                 if not prob.fixed[r] and not m.keyframes[k].bad:
                     m.keyframes[k].T_wc = res.poses[r]
@@ -323,6 +356,7 @@ class LocalMapping:
                 p = pt_ids[prob.obs_pt[o]]
                 if kfo.mp[i] == p:
                     m.erase_observation(kfo, i)
+        return True
 
     def _cull_keyframes(self, kf: KeyFrame) -> None:
         """ORB-SLAM2 KeyFrameCulling: a covisible keyframe whose close points are >= cull_kf_redundant

@@ -162,6 +162,8 @@ class System:
                                  threaded=cfg.local_mapping_thread)
         self.relocalizer = Relocalizer(self.closer)
         self.local_mapping.closer = self.closer
+        if lc.global_ba and cfg.local_mapping:
+            self.closer.after_correction = self.local_mapping.global_ba
         self._n_loop_events = 0
         self.tracker = Tracker(cfg, self.K, tw, th, self.map, self.local_mapping, self.relocalizer,
                                lc.reloc_max_frames)
@@ -378,7 +380,8 @@ class System:
             relocalizations=self.tracker.n_relocalized, loops=self.closer.n_loops, wall_s=wall, timing_ms=timing_ms,
             n_input_frames=self.total_frames if self.total_frames is not None else len(self.records),
             interrupted=interrupted,
-            stats={"ba_runs": self.local_mapping.n_ba, "kf_culled": self.local_mapping.n_kf_culled,
+            stats={"ba_runs": self.local_mapping.n_ba, "global_ba_runs": self.local_mapping.n_global_ba,
+                   "global_ba_s": round(self.local_mapping.global_ba_s, 3), "kf_culled": self.local_mapping.n_kf_culled,
                    "points_culled": self.local_mapping.n_pt_culled, "segments": self.tracker.n_segments,
                    "loop_events": [{"kf": e.kf_id, "candidate": e.cand_id, "inliers": e.n_inliers,
                                     "merged_segments": e.merged_segments, "keyframes": e.n_keyframes,

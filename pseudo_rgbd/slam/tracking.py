@@ -337,6 +337,10 @@ class Tracker:
         with self.map.lock:
             ref = self.ref_kf
             n_ref = ref.tracked_points(self.map.points, min_obs) if ref is not None else 0
+            # weak tracking: few of the reference keyframe's points (any observation count) are still tracked;
+            # with learned depth most new points are seen by one keyframe only, so n_ref alone stays low
+            weak = (cfg.kf_weak_ratio > 0 and ref is not None
+                    and n_inl < cfg.kf_weak_ratio * ref.tracked_points(self.map.points, 1))
         tracked_close = int((f.close & (f.mp >= 0)).sum())
         untracked_close = int((f.close & (f.mp < 0)).sum())
         need_close = tracked_close < cfg.kf_close_tracked and untracked_close > cfg.kf_close_untracked
@@ -344,8 +348,8 @@ class Tracker:
         gap = f.id - self.last_kf_frame
         c1a = gap >= cfg.kf_max_frames
         c1b = gap >= cfg.kf_min_frames and (idle or gap >= cfg.kf_busy_frames)
-        c1c = n_inl < 0.25 * n_ref or need_close
-        c2 = (n_inl < n_ref * ratio or need_close) and n_inl > 15
+        c1c = n_inl < 0.25 * n_ref or need_close or weak
+        c2 = (n_inl < n_ref * ratio or need_close or weak) and n_inl > 15
         if not ((c1a or c1b or c1c) and c2):
             return False
         return idle or queue < 3

@@ -28,7 +28,9 @@ class LoopConfig:
     vocabulary: str = ""  # .npz vocabulary; "" = the shipped models/vocab/orb_k10_L5.npz
     min_keyframes: int = 10  # no loop detection before the map has this many keyframes (ORB-SLAM2: 10)
     min_gap_after_loop: int = 10  # keyframes between two loop closures (ORB-SLAM2: 10)
-    consistency: int = 3  # candidate consistent with groups of this many previous keyframes (ORB-SLAM2: 3)
+    consistency: int = 2  # candidate consistent with groups of this many previous keyframes (ORB-SLAM2: 3)
+    min_loop_age: int = 10  # candidates of the same map segment are at least this many keyframes older (0 = off)
+    min_score_hops: int = 2  # lowest score over keyframes up to this many covisibility hops away (ORB-SLAM2: 1)
     covis_neighbors: int = 10  # best covisibles accumulated per candidate (ORB-SLAM2: 10)
     common_ratio: float = 0.8  # candidates share > this x the most shared words (ORB-SLAM2: 0.8)
     retain_ratio: float = 0.75  # groups kept above this x the best accumulated score (ORB-SLAM2: 0.75)
@@ -46,6 +48,7 @@ class LoopConfig:
     guided_radius: float = _V.guided_radius
     guided_max_dist: int = _V.guided_max_dist
     min_inliers: int = _V.min_inliers
+    verify_refine: str = _V.refine
     ransac_iterations: int = _R.iterations
     ransac_th_px: float = _R.th_px
     ransac_th_depth_rel: float = _R.th_depth_rel
@@ -56,6 +59,7 @@ class LoopConfig:
     pg_huber_k: float = _G.huber_k
     pg_iterations: int = _G.max_iterations
     pg_min_covis: int = _G.min_covis
+    global_ba: bool = True  # after a correction, BA over the whole map segment in the loop thread (ORB-SLAM2)
     fuse_points: bool = True  # merge the loop's duplicated map points (candidate's points win)
     # --- relocalisation
     reloc_max_candidates: int = _L.max_candidates
@@ -71,7 +75,7 @@ class LoopConfig:
         return VerifyParams(
             matcher=self.matcher, bow_ratio=self.bow_ratio, bow_max_dist=self.bow_max_dist, bf_ratio=self.bf_ratio,
             bf_max_dist=self.bf_max_dist, min_matches=self.min_matches, min_ransac_inliers=self.min_ransac_inliers,
-            guided_radius=self.guided_radius, guided_max_dist=self.guided_max_dist, min_inliers=self.min_inliers,
+            guided_radius=self.guided_radius, guided_max_dist=self.guided_max_dist, min_inliers=self.min_inliers, refine=self.verify_refine,
             ransac=RansacParams(iterations=self.ransac_iterations, th_px=self.ransac_th_px,
                                 th_depth_rel=self.ransac_th_depth_rel))
 
@@ -95,6 +99,8 @@ class LoopConfig:
         cfg = fill_flat_dataclass(LoopConfig, d, source)
         if cfg.matcher not in ("bow", "bruteforce"):
             raise ConfigError(f"{source}: key 'matcher': expected bow or bruteforce, got {cfg.matcher!r}")
+        if cfg.verify_refine not in ("pnp", "3d"):
+            raise ConfigError(f"{source}: key 'verify_refine': expected pnp or 3d, got {cfg.verify_refine!r}")
         return cfg
 
     @staticmethod

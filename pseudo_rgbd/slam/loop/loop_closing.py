@@ -69,6 +69,15 @@ def keyframe_features(kf, points, nodes: np.ndarray | None) -> KeyframeFeatures:
     return f
 
 
+def covisible_within(covis: dict[int, dict[int, int]], kf_id: int, hops: int) -> set[int]:
+    """Keyframes at most ``hops`` edges from kf_id in the covisibility graph (kf_id excluded)."""
+    seen, front = {kf_id}, {kf_id}
+    for _ in range(max(int(hops), 0)):
+        front = {n for k in front for n in covis.get(k, {})} - seen
+        seen |= front
+    return seen - {kf_id}
+
+
 def replace_point(slam_map, p_old: int, p_new: int) -> set[int]:
     """Fuse map point p_old into p_new: its observations move to p_new (or are dropped where the
     keyframe already sees p_new); p_old becomes bad. Returns the keyframes touched. Under the lock."""
@@ -111,6 +120,8 @@ class LoopCloser:
         self.epoch = 0
         self.last_loop_kf = -(10**9)
         self.error: BaseException | None = None
+        # called as f(kf, epoch) in this thread after each place-recognition loop (System: global BA)
+        self.after_correction = None
         self.time_s = 0.0
         self._q: queue.Queue = queue.Queue()
         self._busy = False
@@ -203,6 +214,9 @@ class LoopCloser:
                 return None
             covis = {k.id: dict(k.covis) for k in self.map.keyframes.values() if not k.bad}
             n_kfs = len(covis)
+            # same-segment keyframes created within min_loop_age keyframes are not places revisited
+            recent = {k for k, o in self.map.keyframes.items()
+                      if not o.bad and o.segment == kf.segment and k > kf.id - cfg.min_loop_age}
         if cfg.loop_closing and cfg.jump_check:
             ev = self._jump_check(kf, nodes)
             if ev is not None:
@@ -215,9 +229,10 @@ class LoopCloser:
             if skip:
                 self.db.add(kf.id, bow)
                 return None
-            min_score = self.db.min_covisible_score(bow, covis.get(kf.id, {}))
+            min_score = self.db.min_covisible_score(bow, covisible_within(covis, kf.id, cfg.min_score_hops))
             cands = self.db.detect_loop_candidates(kf.id, bow, covis, min_score, cfg.covis_neighbors,
                                                    cfg.common_ratio, cfg.retain_ratio)
+            cands = [c for c in cands if c.kf_id not in recent]
             self.db.add(kf.id, bow)
         accepted = self.checker.update([c.kf_id for c in cands], covis)
         if not accepted:
@@ -237,6 +252,8 @@ class LoopCloser:
                 ev = self.correct(kf, cand, res)
                 if ev is not None:
                     self.checker.reset()
+                    if self.after_correction is not None:
+                        self.after_correction(kf, self.epoch)
                     return ev
         return None
 

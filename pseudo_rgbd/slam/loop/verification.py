@@ -333,6 +333,8 @@ class VerifyParams:
     min_inliers: int = 50  # inliers (distinct positions) after guided search and refit (ORB-SLAM2: 40; 50 rejects
     #                        most repeated-structure aliases on 7-Scenes, see tools/eval_place_recognition.py)
     distinct_cell: float = 3.0  # px: inliers at the same position (multi-level duplicates) count once
+    refine: str = "pnp"  # final T: "pnp" = the current keypoints reprojected from the candidate's points
+    #                      (robust Gauss-Newton; the current depth is not used), "3d" = the 3D-3D refit only
     ransac: RansacParams = field(default_factory=RansacParams)
 
 
@@ -359,6 +361,23 @@ def match_features(a: KeyframeFeatures, b: KeyframeFeatures, params: VerifyParam
     if params.matcher == "bow" and a.nodes is not None and b.nodes is not None:
         return match_by_bow(a.desc, a.nodes, b.desc, b.nodes, params.bow_ratio, params.bow_max_dist)
     return match_bruteforce(a.desc, b.desc, params.bf_ratio, params.bf_max_dist)
+
+
+def refine_by_reprojection(T_cand_cur: np.ndarray, X_cand: np.ndarray, uv_cur: np.ndarray, K: np.ndarray,
+                           chi2: float = 5.991, min_inliers: int = 10) -> np.ndarray:
+    """T_cand_cur refined so that the candidate's camera-frame points X_cand (N,3) reproject onto the
+    current keypoints uv_cur (N,2) px (motion-only BA, Huber + chi^2 rejection at 1 px sigma). The
+    3D-3D fit weighs depth errors as much as lateral ones; with learned depth (errors ~10 %) the
+    reprojection pins rotation and lateral translation much better. Returns the input when fewer than
+    min_inliers survive."""
+    from ..optimizer import Intrinsics, optimize_pose
+
+    intr = Intrinsics(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), 0.0)
+    n = len(X_cand)
+    r = optimize_pose(intr, inv_T(T_cand_cur), X_cand, uv_cur, np.full(n, np.nan), np.ones(n), chi2, chi2)
+    if int(r.inlier.sum()) < min_inliers:
+        return T_cand_cur
+    return inv_T(r.T_cw)
 
 
 def verify_loop(cur: KeyframeFeatures, cand: KeyframeFeatures, K: np.ndarray, image_size: tuple[int, int],
@@ -396,4 +415,6 @@ def verify_loop(cur: KeyframeFeatures, cand: KeyframeFeatures, K: np.ndarray, im
     T, rmse = fit2.T, fit2.rmse
     n_inl = distinct_count(cur.uv[all_a[inl]], p.distinct_cell)
     ok = n_inl >= p.min_inliers
+    if ok and p.refine == "pnp":
+        T = refine_by_reprojection(T, cand.Xc[all_b[inl]], cur.uv[all_a[inl]], K)
     return VerifyResult(ok, T, len(ia), n_ransac, n_inl, all_a[inl], all_b[inl], rmse, "ok" if ok else "inliers")
