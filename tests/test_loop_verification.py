@@ -143,6 +143,7 @@ def test_reprojection_refinement_beats_the_3d_fit_with_noisy_depth():
             assert r.ok, (mode, r.stage, r.n_inliers)
             errs[mode].append(_pose_err(r.T_cand_cur, inv_T(T_wb) @ T_wa))
     e3, ep = np.array(errs["3d"]), np.array(errs["pnp"])
-    print("translation error 3d %.4f pnp %.4f m; rotation 3d %.3f pnp %.3f deg" % (e3[:, 0].mean(), ep[:, 0].mean(), e3[:, 1].mean(), ep[:, 1].mean()))
+    print("translation error 3d %.4f pnp %.4f m; rotation 3d %.3f pnp %.3f deg"
+          % (e3[:, 0].mean(), ep[:, 0].mean(), e3[:, 1].mean(), ep[:, 1].mean()))
     assert ep[:, 0].mean() < 0.5 * e3[:, 0].mean(), (ep, e3)
     assert ep[:, 1].mean() < e3[:, 1].mean(), (ep, e3)

@@ -53,7 +53,7 @@ class SlamConfig:
     max_local_keyframes: int = 40  # keyframes forming the local map of tracking
     # --- keyframes
     kf_ref_ratio: float = 0.9  # new keyframe when tracked points < ratio x points of the reference keyframe
-    kf_weak_ratio: float = 0.0  # ... or when tracked points < this x all the reference keyframe's points (0 = off, ORB-SLAM2)
+    kf_weak_ratio: float = 0.0  # ... or when tracked < this x all the reference keyframe's points (0 = off, ORB-SLAM2)
     kf_close_tracked: int = 100  # ... or when fewer than this many close points are tracked
     kf_close_untracked: int = 70  # ... and more than this many close points are not
     kf_min_frames: int = 0  # frames between keyframes at least (when local mapping is idle)

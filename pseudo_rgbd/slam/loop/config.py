@@ -75,7 +75,8 @@ class LoopConfig:
         return VerifyParams(
             matcher=self.matcher, bow_ratio=self.bow_ratio, bow_max_dist=self.bow_max_dist, bf_ratio=self.bf_ratio,
             bf_max_dist=self.bf_max_dist, min_matches=self.min_matches, min_ransac_inliers=self.min_ransac_inliers,
-            guided_radius=self.guided_radius, guided_max_dist=self.guided_max_dist, min_inliers=self.min_inliers, refine=self.verify_refine,
+            guided_radius=self.guided_radius, guided_max_dist=self.guided_max_dist, min_inliers=self.min_inliers,
+            refine=self.verify_refine,
             ransac=RansacParams(iterations=self.ransac_iterations, th_px=self.ransac_th_px,
                                 th_depth_rel=self.ransac_th_depth_rel))
 

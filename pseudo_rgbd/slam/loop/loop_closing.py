@@ -215,8 +215,9 @@ class LoopCloser:
             covis = {k.id: dict(k.covis) for k in self.map.keyframes.values() if not k.bad}
             n_kfs = len(covis)
             # same-segment keyframes created within min_loop_age keyframes are not places revisited
-            recent = {k for k, o in self.map.keyframes.items()
-                      if not o.bad and o.segment == kf.segment and k > kf.id - cfg.min_loop_age}
+            kfs = self.map.keyframes
+            recent = {k for k in range(max(kf.id - cfg.min_loop_age + 1, 0), kf.id)
+                      if k in kfs and kfs[k].segment == kf.segment}
         if cfg.loop_closing and cfg.jump_check:
             ev = self._jump_check(kf, nodes)
             if ev is not None:
