@@ -142,3 +142,16 @@ def test_sevenscenes_split_and_intrinsics(sevenscenes_dir):
     assert np.allclose(td.camera.K, [[585 * 0.2, 0, 320.5 * 0.2 - 0.5], [0, 585 * 0.2, 240.5 * 0.2 - 0.5], [0, 0, 1]])
     gt = td.depth_items[0].depth
     assert gt.shape == (480, 640) and 0.3 < np.median(gt[gt > 0]) < 5.0  # metres
+
+
+def test_synthetic_training_sequences_carry_the_configured_moving_objects():
+    from pseudo_rgbd.synth import generate
+
+    cfg = TrainConfig()
+    cfg.data.kind, cfg.data.synth_frames, cfg.data.width, cfg.data.height = "synthetic", 4, 32, 24
+    static = D._synth_sequence(generate, cfg.data, 100)
+    cfg.data.synth_moving = 3
+    moving = D._synth_sequence(generate, cfg.data, 100)
+    assert static.n_moving == 0 and moving.n_moving == 3
+    assert moving.moving_mask(0).any() and not static.moving_mask(0).any()
+    assert not np.array_equal(static.render(0).image, moving.render(0).image)

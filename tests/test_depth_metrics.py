@@ -86,3 +86,59 @@ def test_accumulator_averages_per_image():
     assert r["a2"] == 1.0
     with pytest.raises(ValueError):
         DepthMetricsAccumulator().result()
+
+
+def test_region_metrics_keep_the_whole_image_scale():
+    # the prediction is exact (up to a global 0.5) except for a 4-pixel "object" (the farthest pixels, so the
+    # image median stays put) whose depth is doubled
+    gt = np.linspace(1.0, 4.0, 64).reshape(8, 8)
+    region = np.zeros((8, 8), bool)
+    region[7, 4:] = True
+    pred = 0.5 * gt * np.where(region, 2.0, 1.0)
+    inside = compute_depth_metrics(gt, pred, max_depth=10, region=region)
+    outside = compute_depth_metrics(gt, pred, max_depth=10, region=~region)
+    assert inside["scale"] == pytest.approx(2.0) and outside["scale"] == pytest.approx(2.0)
+    assert inside["abs_rel"] == pytest.approx(1.0) and inside["n_valid"] == 4 and inside["a3"] == 0.0
+    assert outside["abs_rel"] == pytest.approx(0.0, abs=1e-6) and outside["n_valid"] == 60
+    # scaling inside the region alone would have hidden the error
+    alone = compute_depth_metrics(gt[region].reshape(1, 4), pred[region].reshape(1, 4), max_depth=10)
+    assert alone["abs_rel"] == pytest.approx(0.0, abs=1e-6)
+    with pytest.raises(ValueError, match="region"):
+        compute_depth_metrics(gt, pred, region=np.zeros((8, 8), bool))
+    with pytest.raises(ValueError, match="region mask"):
+        compute_depth_metrics(gt, pred, region=np.ones((4, 4), bool))
+
+
+def test_eval_depth_on_the_moving_pixels_of_a_synthetic_folder(tmp_path):
+    """`eval depth --mask-dir`: masks/ of `synth --moving` line up with their frames (numeric order)."""
+    from pseudo_rgbd.errors import SequenceError
+    from pseudo_rgbd.io.sequences import open_sequence
+    from pseudo_rgbd.learning.eval_cli import evaluate_depth_model
+    from pseudo_rgbd.synth import generate
+    from pseudo_rgbd.synth.writer import write_sequence
+
+    # 12 frames: names 0.000000 .. 0.366667 sort like numbers; seed 100 has its boxes in view at the start
+    syn = generate("room", 12, 64, 48, seed=100, moving_objects=3)
+    folder = write_sequence(syn, tmp_path / "room", fmt="tum", progress=False)
+    seq = open_sequence(folder)
+    moving = {fr.image.tobytes(): syn.moving_mask(fr.index) for fr in seq}
+    depth = {fr.image.tobytes(): fr.depth for fr in seq}
+
+    class MovingTwiceAsFar:
+        """Fake model: the sensor depth, doubled on the moving-object pixels of that frame."""
+
+        def predict_depth(self, rgb):
+            key = rgb.tobytes()
+            return np.where(moving[key], 2.0, 1.0) * depth[key]
+
+    fake = MovingTwiceAsFar()
+    n_moving = sum(bool((m & (depth[k] > 0.1)).any()) for k, m in moving.items())
+    assert n_moving >= 3
+    inside = evaluate_depth_model(None, folder, model=fake, max_depth=20, mask_dir=folder / "masks", progress=False)
+    outside = evaluate_depth_model(None, folder, model=fake, max_depth=20, mask_dir=folder / "masks", outside=True,
+                                   progress=False)
+    assert inside["n_images"] == n_moving and inside["region"] == "inside"
+    assert inside["abs_rel"] > 0.9 and inside["a1"] < 0.05  # doubled depth: AbsRel ~1 on the boxes
+    assert outside["n_images"] == 12 and outside["abs_rel"] < 0.02  # exact elsewhere (PNG depth quantisation)
+    with pytest.raises(SequenceError, match="not a folder"):
+        evaluate_depth_model(None, folder, model=fake, mask_dir=folder / "rgb.txt", progress=False)

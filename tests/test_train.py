@@ -181,6 +181,13 @@ def test_export_then_adapt_from_the_model_folder(tmp_path):
     assert (meta2["input_width"], meta2["input_height"]) == (64, 64)
     dsd2, _, c2 = T.load_init_weights(tmp_path / "models" / "adapted")
     assert c2["data"]["path"] == str(folder) and c2["train"]["init"] == str(model)
+    # the lineage: iterations of the init weights, and their training log next to the new one
+    tr = meta2["training"]
+    assert tr["init"]["from"] == str(model) and tr["init"]["iterations"] == 2
+    assert tr["total_iterations"] == 2 + res.iteration == 2 + tr["iterations"]
+    adapted = tmp_path / "models" / "adapted"
+    assert (adapted / "init_metrics.jsonl").read_text() == (model / "metrics.jsonl").read_text()
+    assert T.init_lineage(adapted)["iterations"] == tr["total_iterations"]
     changed = [k for k in dsd if dsd[k].dtype.is_floating_point and not torch.equal(dsd[k], dsd2[k])]
     assert changed  # the weights were fine-tuned starting from the init model
     # initialised from the model, not from scratch: most parameters stay close to the init

@@ -18,6 +18,7 @@ data:  # Where the training snippets come from and how frames are prepared.
   synth_frames: 120  # synthetic: frames per generated sequence
   synth_seeds: [1, 2, 3]  # synthetic: training seeds (demo uses 0)
   synth_val_seed: 100  # synthetic: seed of the validation sequence
+  synth_moving: 0  # synthetic: independently moving objects in every generated sequence
 augment:  # Augmentations applied identically to the 3 frames of a snippet; K follows the image.
   enabled: true  # master switch (validation never augments)
   scale_max: 1.15  # random up-scale in [1, scale_max] then random crop back to the training size

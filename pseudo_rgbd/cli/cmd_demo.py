@@ -20,12 +20,18 @@ from ..paths import MODELS_DIR
 DEMO_SEED = 0  # models/synthetic is trained on seeds >= 1
 DEMO_FRAMES = 300
 DEMO_SIZE = (320, 240)
-# SLAM overrides for models/synthetic: its small network (128x96, AbsRel ~0.26) re-detects few of a
-# keyframe's points, so ORB-SLAM2's keyframe rule (points seen by >= 2 keyframes) fires late and the
-# lap ends with too few keyframes to close its loop. Measured on the demo video (3 runs each):
-# ATE 0.086-0.094 m with this, 0.126-0.187 m without. On 7-Scenes it costs accuracy, so it is not a
-# default of configs/slam/tum.yaml.
-SYNTHETIC_SLAM_SET = ["kf_weak_ratio=0.3"]
+# SLAM overrides for models/synthetic (also used by tools/bench_loop.py's room cases):
+# * kf_weak_ratio 0.3: its small network (128x96, AbsRel ~0.26) re-detects few of a keyframe's points, so
+#   ORB-SLAM2's keyframe rule (points seen by >= 2 keyframes) fires late and the lap ends with too few
+#   keyframes to close its loop (3 threaded runs each: ATE 0.086-0.094 m with it, 0.126-0.187 m without);
+# * local_mapping_thread false + kf_min_frames 6: local mapping and loop closing run inline after each
+#   keyframe (at most one every 6 frames), so the result no longer depends on the machine's load and is
+#   the same on every run. Measured on the demo video (session 4, `run ... --set`, one run each since the
+#   result is deterministic): ATE 1.36 / 1.40 / 1.47 / 1.60 % of the path with kf_min_frames 3 / 4 / 6 / 8
+#   (loop closed with 6), 1.50 % with 0 (137 keyframes, 340 s); threaded: 1.69 and 2.49 % (2 runs).
+# Neither is a default of configs/slam/tum.yaml: on 7-Scenes kf_weak_ratio costs accuracy and the
+# threaded mode keeps tracking real-time.
+SYNTHETIC_SLAM_SET = ["kf_weak_ratio=0.3", "local_mapping_thread=false", "kf_min_frames=6"]
 
 
 def register(sub) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -28,8 +29,11 @@ def register(subparsers) -> None:
     p.add_argument("--motion", choices=("pose_net", "constant_velocity"), default=None,
                    help="initial pose of each frame (default: from the config; with --depth sensor "
                         "constant_velocity, since the pose network's translation is not metric)")
+    p.add_argument("--loop-config", default=None,
+                   help="loop-closing / relocalisation config YAML (default configs/loop.yaml)")
     p.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
-                   help="SLAM config overrides, e.g. --set n_features=1500 bf=60 (keys of configs/slam/*.yaml)")
+                   help="config overrides, e.g. --set n_features=1500 bf=60 (keys of configs/slam/*.yaml) "
+                        "loop.min_score_hops=1 (loop.KEY: keys of configs/loop.yaml)")
     p.add_argument("--no-loop", action="store_true", help="disable loop detection / correction (relocalisation stays on)")
     p.add_argument("--no-dense", action="store_true", help="disable the dense TSDF map (mesh.ply, dense_points.ply)")
     p.add_argument("--rerun", choices=("off", "save", "spawn", "serve", "connect"), default="save",
@@ -44,10 +48,32 @@ def _is_kitti(seq) -> bool:
     return type(seq).__name__ == "KittiSequence"
 
 
+LOOP_PREFIX = "loop."  # --set keys with this prefix go to the loop config
+
+
+def _configs(cfg_path: Path, args):
+    """(SlamConfig, LoopConfig) from their YAML files plus the --set overrides (loop.KEY -> the loop config)."""
+    from ..flat_config import parse_key_values
+    from ..slam.config import SlamConfig
+    from ..slam.loop.config import LoopConfig, default_loop_config_path
+
+    kv = parse_key_values(args.set)
+    loop_kv = {k[len(LOOP_PREFIX):]: v for k, v in kv.items() if k.startswith(LOOP_PREFIX)}
+    slam_kv = {k: v for k, v in kv.items() if not k.startswith(LOOP_PREFIX)}
+    loop_path = Path(args.loop_config) if args.loop_config else default_loop_config_path()
+    cfg = SlamConfig.from_yaml(cfg_path)
+    if slam_kv:
+        cfg = SlamConfig.from_dict({**cfg.to_dict(), **slam_kv}, f"{cfg_path} + --set")
+    loop_cfg = LoopConfig.from_yaml(loop_path)
+    if loop_kv:
+        loop_cfg = LoopConfig.from_dict({**dataclasses.asdict(loop_cfg), **loop_kv}, f"{loop_path} + --set loop.*")
+    return cfg, loop_cfg
+
+
 def run(args) -> int:
     from ..io.sequences import open_sequence
     from ..io.trajectory import Trajectory
-    from ..slam.config import SlamConfig, default_config_path
+    from ..slam.config import default_config_path
     from ..slam.depth_source import NetDepth, SensorDepth
     from ..slam.motion_model import MotionModel
     from ..slam.run_outputs import timing_table, write_outputs
@@ -58,11 +84,7 @@ def run(args) -> int:
         raise ConfigError(f"{args.input}: no calibration found; pass --calib CAM.yaml")
     kitti = _is_kitti(seq)
     cfg_path = Path(args.config) if args.config else default_config_path("kitti" if kitti else "tum")
-    cfg = SlamConfig.from_yaml(cfg_path)
-    if args.set:
-        from ..flat_config import parse_key_values
-
-        cfg = SlamConfig.from_dict({**cfg.to_dict(), **parse_key_values(args.set)}, f"{cfg_path} + --set")
+    cfg, loop_cfg = _configs(cfg_path, args)
     if args.motion:
         cfg = cfg.replace(motion_model=args.motion)
     elif args.depth == "sensor" and cfg.motion_model == "pose_net":
@@ -90,7 +112,8 @@ def run(args) -> int:
     motion = MotionModel(cfg.motion_model, model, cfg.depth_scale)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    system = System(seq.camera, cfg, depth, motion, total_frames=len(seq), loop_closing=not args.no_loop)
+    system = System(seq.camera, cfg, depth, motion, total_frames=len(seq), loop_cfg=loop_cfg,
+                    loop_closing=not args.no_loop)
     from ..slam.observers import make_observers
 
     unit = 1.0
@@ -101,7 +124,8 @@ def run(args) -> int:
     gt_poses = seq.gt_poses() if hasattr(seq, "gt_poses") else None
     extra = {"input": str(args.input), "config": str(cfg_path), "depth": args.depth,
              "model": str(model_dir) if model is not None else None, "motion_model": motion.kind,
-             "loop_closing": not args.no_loop, "slam_config": system.cfg.to_dict()}
+             "loop_closing": not args.no_loop, "slam_config": system.cfg.to_dict(),
+             "loop_config": dataclasses.asdict(loop_cfg)}
 
     try:
         res = system.run(seq, progress=not args.no_progress)

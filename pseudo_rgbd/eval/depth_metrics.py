@@ -7,6 +7,9 @@ multiplied by median(gt)/median(pred) over the valid pixels; then it is clipped 
   abs_rel = mean(|gt-pred|/gt), sq_rel = mean((gt-pred)^2/gt), rmse = sqrt(mean((gt-pred)^2)),
   rmse_log = sqrt(mean((ln gt - ln pred)^2)), log10 = mean(|log10 gt - log10 pred|),
   a_k = fraction of max(gt/pred, pred/gt) < 1.25^k.
+With a ``region`` mask (e.g. the moving-object pixels of a synthetic frame) the median scale still comes
+from all valid pixels of the image, and only the metrics are restricted to valid & region: an object whose
+depth is wrong relative to the rest of the scene cannot be rescaled away.
 Depths in metres.  Usual caps: KITTI 80 m (min 1e-3), indoor (NYU / 7-Scenes) 10 m (min 1e-3).
 Crops (fractions of the image): 'garg' (Garg et al. 2016, rows 0.4081-0.9919, cols 0.0359-0.9641),
 'eigen' (Eigen et al. 2014, rows 0.3324-0.9135, cols 0.0359-0.9641), 'nyu' (Eigen NYU crop
@@ -66,11 +69,13 @@ def depth_errors(gt: np.ndarray, pred: np.ndarray) -> dict[str, float]:
 
 
 def compute_depth_metrics(gt: np.ndarray, pred: np.ndarray, min_depth: float = 1e-3, max_depth: float = 80.0,
-                          median_scaling: bool = True, crop: str | None = None) -> dict[str, float]:
+                          median_scaling: bool = True, crop: str | None = None,
+                          region: np.ndarray | None = None) -> dict[str, float]:
     """Metrics of one predicted depth map (any size, resized) against a ground-truth map (H,W), metres.
 
+    region: optional (H,W) bool mask; the scale uses every valid pixel, the metrics only valid & region.
     Returns the eight metrics plus 'scale' (median ratio applied, 1.0 without median scaling) and
-    'n_valid' (pixels compared).  Raises ValueError if the ground truth has no valid pixel.
+    'n_valid' (pixels compared).  Raises ValueError if the ground truth has no valid pixel (in the region).
     """
     gt = np.asarray(gt, dtype=np.float64)
     pred = np.asarray(pred, dtype=np.float32)
@@ -83,12 +88,16 @@ def compute_depth_metrics(gt: np.ndarray, pred: np.ndarray, min_depth: float = 1
     mask = (gt > min_depth) & (gt < max_depth) & crop_mask((h, w), crop)
     if not np.any(mask):
         raise ValueError("ground-truth depth has no valid pixel in range and crop")
-    g, p = gt[mask], pred[mask]
-    scale = 1.0
-    if median_scaling:
-        scale = float(np.median(g) / np.median(p))
-        p = p * scale
-    p = np.clip(p, min_depth, max_depth)
+    scale = float(np.median(gt[mask]) / np.median(pred[mask])) if median_scaling else 1.0
+    if region is not None:
+        region = np.asarray(region, dtype=bool)
+        if region.shape != (h, w):
+            raise ValueError(f"region mask is {region.shape}, expected the ground-truth size {(h, w)}")
+        mask = mask & region
+        if not np.any(mask):
+            raise ValueError("ground-truth depth has no valid pixel in the region")
+    g = gt[mask]
+    p = np.clip(pred[mask] * scale, min_depth, max_depth)
     out = depth_errors(g, p)
     out["scale"] = scale
     out["n_valid"] = int(mask.sum())
@@ -112,9 +121,9 @@ class DepthMetricsAccumulator:
     _scales: list = field(default_factory=list, repr=False)
     n_skipped: int = 0
 
-    def update(self, gt: np.ndarray, pred: np.ndarray) -> dict[str, float] | None:
+    def update(self, gt: np.ndarray, pred: np.ndarray, region: np.ndarray | None = None) -> dict[str, float] | None:
         try:
-            m = compute_depth_metrics(gt, pred, self.min_depth, self.max_depth, self.median_scaling, self.crop)
+            m = compute_depth_metrics(gt, pred, self.min_depth, self.max_depth, self.median_scaling, self.crop, region)
         except ValueError:
             self.n_skipped += 1
             return None

@@ -50,6 +50,7 @@ class DataConfig:
     synth_frames: int = 120  # synthetic: frames per generated sequence
     synth_seeds: list = field(default_factory=lambda: [1, 2, 3])  # synthetic: training seeds (demo uses 0)
     synth_val_seed: int = 100  # synthetic: seed of the validation sequence
+    synth_moving: int = 0  # synthetic: independently moving objects in every generated sequence
 
 
 @dataclass

@@ -638,7 +638,7 @@ def _build_rectified(cfg: TrainConfig, add) -> None:
 
 def _synth_sequence(generate, d: DataConfig, seed: int) -> Sequence:
     """Adapt the synth generator's output (a Sequence, or a dict/obj with images/camera) to a Sequence."""
-    out = generate(d.synth_kind, d.synth_frames, d.width, d.height, seed)
+    out = generate(d.synth_kind, d.synth_frames, d.width, d.height, seed, moving_objects=int(d.synth_moving))
     if isinstance(out, Sequence):
         return out
     get = (lambda k: out.get(k)) if isinstance(out, dict) else (lambda k: getattr(out, k, None))

@@ -1,11 +1,13 @@
 """`pseudo-rgbd eval depth`: depth metrics of an exported model against a sequence's sensor depth.
 
   pseudo-rgbd eval depth --model models/NAME --data PATH [--frames A:B:C] [--max-depth 10] [--min-depth 0.1]
-                         [--no-median] [--crop none|garg|eigen|nyu] [--json FILE]
+                         [--no-median] [--crop none|garg|eigen|nyu] [--mask-dir DIR [--outside]] [--json FILE]
 Each frame with ground-truth depth is predicted (OnnxModel.predict_depth, at the image size), median-scaled
 per image (unless --no-median) and scored with pseudo_rgbd.eval.depth_metrics; metrics are averaged over
 images.  Output keys: abs_rel, sq_rel, rmse, rmse_log, log10, a1, a2, a3, n_images (+ scale_mean, scale_std,
-n_skipped, model, data, frames, settings).
+n_skipped, model, data, frames, settings).  With --mask-dir (one PNG per source frame, nonzero = in the region,
+e.g. the masks/ of `pseudo-rgbd synth --moving N`) the metrics cover the region's pixels only (--outside: the
+rest), while the median scale still comes from the whole image (pseudo_rgbd.eval.depth_metrics).
 """
 
 from __future__ import annotations
@@ -20,13 +22,50 @@ from ..errors import ModelError, SequenceError
 CROP_CHOICES = ("none", "garg", "eigen", "nyu")
 
 
+def _number_key(path: Path):
+    """Sort key of a mask file: the numeric value of its stem ('0.033333', '000012'), else the name."""
+    try:
+        return (0, float(path.stem), path.name)
+    except ValueError:
+        return (1, 0.0, path.name)
+
+
+class RegionMasks:
+    """Per-frame region masks from a folder of PNGs: the k-th file in numeric order is source frame k."""
+
+    def __init__(self, mask_dir, outside: bool = False):
+        self.dir = Path(mask_dir)
+        if not self.dir.is_dir():
+            raise SequenceError(f"eval depth --mask-dir {self.dir}: not a folder")
+        self.files = sorted(self.dir.glob("*.png"), key=_number_key)
+        if not self.files:
+            raise SequenceError(f"eval depth --mask-dir {self.dir}: no .png mask in the folder")
+        self.outside = outside
+
+    def __call__(self, index: int, shape: tuple[int, int]):
+        """(H,W) bool region of source frame ``index`` at ``shape`` (nearest-neighbour resize)."""
+        import cv2
+
+        if not 0 <= index < len(self.files):
+            raise SequenceError(f"eval depth --mask-dir {self.dir}: has {len(self.files)} masks, frame {index} "
+                                "has none (expected one PNG per source frame, in frame order)")
+        m = cv2.imread(str(self.files[index]), cv2.IMREAD_GRAYSCALE)
+        if m is None:
+            raise SequenceError(f"{self.files[index]}: cannot read the mask image")
+        if m.shape != tuple(shape):
+            m = cv2.resize(m, (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
+        return (m == 0) if self.outside else (m > 0)
+
+
 def evaluate_depth_model(model_dir, data_path, frames: str | None = None, max_depth: float = 10.0,
                          min_depth: float = 0.1, crop: str | None = None, json: str | Path | None = None,
-                         median_scaling: bool = True, num_threads: int = 2, model=None, progress: bool = True) -> dict:
+                         median_scaling: bool = True, num_threads: int = 2, model=None, progress: bool = True,
+                         mask_dir=None, outside: bool = False) -> dict:
     """Evaluate the depth of model_dir (or an already loaded ``model`` with predict_depth) on data_path.
 
-    Ground truth = FrameData.depth (metres, 0 invalid); frames without depth are skipped.  Returns the metric dict
-    (see module docstring) and writes it to ``json`` when given.  SequenceError if no frame has ground truth.
+    Ground truth = FrameData.depth (metres, 0 invalid); frames without depth (or without region pixels, with
+    ``mask_dir``) are skipped.  Returns the metric dict (see module docstring) and writes it to ``json`` when
+    given.  SequenceError if no frame has ground truth.
     """
     from ..eval.depth_metrics import DepthMetricsAccumulator
     from ..io.sequences import open_sequence
@@ -39,6 +78,7 @@ def evaluate_depth_model(model_dir, data_path, frames: str | None = None, max_de
         raise ModelError(f"eval depth: need 0 <= --min-depth < --max-depth, got {min_depth}, {max_depth}")
     if model is None:
         model = load_model(model_dir, num_threads=num_threads)
+    region = RegionMasks(mask_dir, outside) if mask_dir is not None else None
     seq = open_sequence(data_path, frames=frames)
     acc = DepthMetricsAccumulator(min_depth=min_depth, max_depth=max_depth, median_scaling=median_scaling, crop=crop)
     no_gt = 0
@@ -47,15 +87,18 @@ def evaluate_depth_model(model_dir, data_path, frames: str | None = None, max_de
         if fr.depth is None:
             no_gt += 1
             continue
-        acc.update(fr.depth, model.predict_depth(fr.image))
+        acc.update(fr.depth, model.predict_depth(fr.image),
+                   None if region is None else region(fr.index, fr.depth.shape))
     if acc.n_images == 0:
+        where = "" if region is None else f" {'outside' if outside else 'inside'} the masks of {mask_dir}"
         raise SequenceError(f"eval depth: no frame of {data_path} (frames {frames or 'all'}) has valid ground-truth "
-                            f"depth in ({min_depth}, {max_depth}) m")
+                            f"depth in ({min_depth}, {max_depth}) m{where}")
     res = acc.result()
     res["n_skipped"] = int(acc.n_skipped + no_gt)
     res.update({"model": str(model_dir) if model_dir is not None else None, "data": str(data_path),
                 "frames": frames, "min_depth": min_depth, "max_depth": max_depth, "median_scaling": median_scaling,
-                "crop": crop or "none"})
+                "crop": crop or "none", "mask_dir": None if mask_dir is None else str(mask_dir),
+                "region": None if mask_dir is None else ("outside" if outside else "inside")})
     if json:
         p = Path(json)
         p.parent.mkdir(parents=True, exist_ok=True)
@@ -155,6 +198,10 @@ def register_eval_depth(eval_subparsers) -> None:
     p.add_argument("--min-depth", type=float, default=0.1, help="ignore GT below and clip predictions at, m (0.1)")
     p.add_argument("--no-median", action="store_true", help="no per-image median scaling (metric models)")
     p.add_argument("--crop", choices=CROP_CHOICES, default="none", help="evaluation crop (none)")
+    p.add_argument("--mask-dir", type=Path, default=None,
+                   help="folder of per-frame PNG masks (k-th file = source frame k, nonzero = region): score only "
+                   "the region's pixels, e.g. the masks/ of `synth --moving N`; the median scale uses the whole image")
+    p.add_argument("--outside", action="store_true", help="with --mask-dir: score the pixels outside the masks")
     p.add_argument("--json", type=Path, default=None, help="write the metrics to this JSON file")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (2)")
     p.set_defaults(func=_run)
@@ -162,9 +209,11 @@ def register_eval_depth(eval_subparsers) -> None:
 
 def _run(args) -> int:
     res = evaluate_depth_model(args.model, args.data, args.frames, args.max_depth, args.min_depth, args.crop,
-                               args.json, median_scaling=not args.no_median, num_threads=args.threads)
+                               args.json, median_scaling=not args.no_median, num_threads=args.threads,
+                               mask_dir=args.mask_dir, outside=args.outside)
+    where = "" if res["region"] is None else f", {res['region']} the masks"
     print(f"depth metrics over {res['n_images']} images ({'median-scaled' if res['median_scaling'] else 'raw'}, "
-          f"{res['min_depth']}-{res['max_depth']} m, crop {res['crop']})")
+          f"{res['min_depth']}-{res['max_depth']} m, crop {res['crop']}{where})")
     keys = ("abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "a1", "a2", "a3")
     print("  " + " ".join(f"{k:>9}" for k in keys))
     print("  " + " ".join(f"{res[k]:9.4f}" for k in keys))

@@ -241,9 +241,12 @@ def export_checkpoint(ckpt_path, out_dir, input_size=None, *, verify: bool = Tru
     size = input_size or (p["input_width"], p["input_height"])
     cfg = ckpt.get("config", {}) or {}
     data = cfg.get("data", {}) if isinstance(cfg, dict) else {}
+    lineage = ckpt.get("init") or {}
     extra = {
         "training": {
             "iterations": int(ckpt.get("iteration", 0)),
+            "init": lineage or None,  # {"from", "iterations", "elapsed_s"} of the --init weights, if any
+            "total_iterations": int(ckpt.get("iteration", 0)) + int(lineage.get("iterations", 0)),
             "data": {k: data.get(k) for k in ("kind", "path", "frames", "width", "height") if k in data},
             "checkpoint": str(ckpt_path),
             "source": "pseudo-rgbd train",

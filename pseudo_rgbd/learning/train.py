@@ -64,6 +64,7 @@ from .v2_arn import ARN, arn_forward, build_arn
 
 CKPT_NAME = "last.ckpt"
 METRICS_NAME = "metrics.jsonl"
+INIT_METRICS_NAME = "init_metrics.jsonl"  # the training logs of the --init weights (oldest first)
 
 
 # ----------------------------------------------------------------------------- small helpers
@@ -230,6 +231,26 @@ def load_init_weights(path: str | Path) -> tuple[dict, dict, dict]:
     return ck["depth_net"], ck["pose_net"], ck.get("config", {})
 
 
+def init_lineage(path: str | Path) -> dict:
+    """What --init weights carry over: {"from", "iterations", "elapsed_s"} summed over their own init chain."""
+    p = Path(path)
+    ck = ckpt_io.load_checkpoint(p / "weights.pt" if p.is_dir() else p)
+    prev = ck.get("init") or {}
+    return {"from": str(path),
+            "iterations": int(ck.get("iteration", 0)) + int(prev.get("iterations", 0)),
+            "elapsed_s": float((ck.get("train_state") or {}).get("elapsed_s", 0.0)) + float(prev.get("elapsed_s", 0.0))}
+
+
+def copy_init_logs(init: str | Path, out_dir: Path) -> None:
+    """out_dir/init_metrics.jsonl = the init model folder's own init logs followed by its metrics.jsonl."""
+    p = Path(init)
+    parts = [p / INIT_METRICS_NAME, p / METRICS_NAME] if p.is_dir() else [p.parent / INIT_METRICS_NAME,
+                                                                         p.parent / METRICS_NAME]
+    text = "".join(q.read_text() for q in parts if q.is_file())
+    if text:
+        (out_dir / INIT_METRICS_NAME).write_text(text)
+
+
 @dataclass
 class TrainResult:
     """Summary of a finished (or stopped) run."""
@@ -310,6 +331,7 @@ class Trainer:
         if arn is not None:
             params += list(arn.parameters())
         state = {"iteration": 0, "elapsed_s": 0.0, "skipped_steps": 0, "metrics": {}}
+        lineage = None  # what the --init weights were trained for (kept in every checkpoint)
         rpath = self._resume_path()
         opt_state = None
         if rpath is not None:
@@ -325,6 +347,7 @@ class Trainer:
                     raise ModelError(f"resume {rpath}: checkpoint has no 'arn' weights (not a v2 checkpoint)")
                 arn.load_state_dict(ck["arn"])
             opt_state = ck.get("optimizer")
+            lineage = ck.get("init")
             ts = ck.get("train_state", {})
             state.update(iteration=int(ck["iteration"]), elapsed_s=float(ts.get("elapsed_s", 0.0)),
                          skipped_steps=int(ts.get("skipped_steps", 0)), metrics=dict(ck.get("metrics") or {}))
@@ -348,8 +371,10 @@ class Trainer:
                     except RuntimeError as e:
                         raise ModelError(f"--init {self.init}: ARN weights do not match section v2 "
                                          f"({str(e).splitlines()[0]})") from None
+            lineage = init_lineage(self.init)
             if main:
-                print(f"[train] initialised from {self.init}{arn_note}", flush=True)
+                copy_init_logs(self.init, self.out)
+                print(f"[train] initialised from {self.init}{arn_note} ({lineage['iterations']} iterations)", flush=True)
         depth_net.to(dev)
         pose_net.to(dev)
         arn_step = None
@@ -405,6 +430,8 @@ class Trainer:
             nonlocal last_ckpt_it
             if main:
                 extra = {"arn": arn.state_dict()} if arn is not None else {}
+                if lineage:
+                    extra["init"] = lineage
                 ckpt_io.save_checkpoint(
                     self.out / CKPT_NAME, depth_net, pose_net, cfg.to_dict(), it, metrics,
                     optimizer=opt.state_dict(),
@@ -603,8 +630,9 @@ def export_trained(ckpt_path: str | Path, model_dir: str | Path, input_size=None
     """Export a training checkpoint to a model folder and add what fine-tuning/reproduction needs.
 
     Writes (via learning-core's export_checkpoint) depth.onnx, pose.onnx, model.json, and then
-    ``weights.pt`` (the checkpoint without optimiser state: depth_net, pose_net, config, iteration, metrics —
-    what ``--init`` reads), ``train_config.yaml`` and ``metrics.jsonl`` (copied from the run folder if present).
+    ``weights.pt`` (the checkpoint without optimiser state: depth_net, pose_net, config, iteration, metrics,
+    init lineage, train_state — what ``--init`` reads), ``train_config.yaml`` and ``metrics.jsonl`` (+
+    ``init_metrics.jsonl``, the logs of the init weights) copied from the run folder if present.
     """
     from .config import TrainConfig
     from .export import export_checkpoint
@@ -612,15 +640,18 @@ def export_trained(ckpt_path: str | Path, model_dir: str | Path, input_size=None
     ckpt_path, model_dir = Path(ckpt_path), Path(model_dir)
     meta = export_checkpoint(ckpt_path, model_dir, input_size, verify=verify)
     ck = ckpt_io.load_checkpoint(ckpt_path)
-    slim = {k: ck[k] for k in ("depth_net", "pose_net", "config", "iteration", "metrics") if k in ck}
+    slim = {k: ck[k] for k in ("depth_net", "pose_net", "config", "iteration", "metrics", "init", "train_state")
+            if k in ck}
     tmp = model_dir / "weights.pt.tmp"
     torch.save(slim, tmp)
     os.replace(tmp, model_dir / "weights.pt")
     TrainConfig.from_dict(ck["config"]).dump_yaml(
         model_dir / "train_config.yaml", header=f"training config of this model ({int(ck['iteration'])} iterations)")
-    log = ckpt_path.parent / METRICS_NAME
-    if log.is_file():
-        import shutil
+    import shutil
 
-        shutil.copyfile(log, model_dir / METRICS_NAME)
+    for name in (METRICS_NAME, INIT_METRICS_NAME):
+        if (ckpt_path.parent / name).is_file():
+            shutil.copyfile(ckpt_path.parent / name, model_dir / name)
+        elif name == INIT_METRICS_NAME and (model_dir / name).is_file():
+            (model_dir / name).unlink()  # a stale log of an earlier model in this folder
     return meta
