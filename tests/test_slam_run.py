@@ -83,3 +83,32 @@ def test_ctrl_c_still_writes_trajectory_so_far(room, tmp_path, monkeypatch):
     assert info["interrupted"] and info["frames"] == 10
     assert info["frames_without_pose"]["count"] == 14
     assert (out / "map_points.ply").is_file() and (out / "keyframes.tum").is_file()
+
+
+class _Terminating(_Interrupting):
+    """A sequence whose reader sends SIGTERM to this process (kill, timeout) at frame ``stop``."""
+
+    def __iter__(self):
+        import os
+        import signal
+
+        for k, fd in enumerate(self.seq):
+            if k == self.stop:
+                os.kill(os.getpid(), signal.SIGTERM)
+            yield fd
+
+
+def test_sigterm_stops_like_ctrl_c_and_writes_the_ground_truth_so_far(room, tmp_path, monkeypatch):
+    import signal
+
+    before = signal.getsignal(signal.SIGTERM)
+    _patch(monkeypatch, _Terminating(room, 10))
+    out = tmp_path / "run"
+    assert main(["run", "synthetic-room", "--depth", "sensor", "--out", str(out), "--no-progress", "--no-dense"]) == 130
+    assert signal.getsignal(signal.SIGTERM) is before  # the run's handler is removed again
+    tum = read_tum(out / "trajectory.tum")
+    assert 1 <= len(tum) <= 11
+    info = json.loads((out / "run.json").read_text())
+    assert info["interrupted"] and info["frames"] == len(tum)
+    gt = read_tum(out / "groundtruth.tum")
+    assert np.allclose(gt.stamps, tum.stamps) and np.allclose(gt.poses, room.gt_poses()[: len(tum)])

@@ -23,6 +23,7 @@ Cases and goals:
   lost before the first tracked one (0 when tracking resumes at STOP); goal <= 10, tracking resumed by
   relocalisation (relocalizations >= 1 if frames were lost) or never lost, and ATE Sim(3) over the
   tracked frames (not in lost_frames) <= 0.10 m.
+--set KEY=VALUE ... adds `run --set` overrides to every case (SLAM keys, loop.KEY for configs/loop.yaml).
 Prints a table and writes OUT/summary.json.
 """
 
@@ -81,6 +82,21 @@ def cases(out: Path) -> list[dict]:
         dict(name="7s-freeze", input=s7, args=m7, perturb="freeze:400:430", group="robust"),
         dict(name="7s-drop", input=s7, args=m7, perturb="drop:400:500", group="robust"),
     ]
+
+
+def with_overrides(case: dict, overrides: list[str]) -> dict:
+    """The case with ``overrides`` (KEY=VALUE) appended to its `--set` list (or a new `--set`)."""
+    if not overrides:
+        return case
+    args = list(case["args"])
+    if "--set" in args:
+        i = args.index("--set") + 1
+        while i < len(args) and not args[i].startswith("--"):
+            i += 1
+        args[i:i] = overrides
+    else:
+        args += ["--set", *overrides]
+    return {**case, "args": args}
 
 
 # ----------------------------------------------------------------------------- in-process perturbed run
@@ -270,8 +286,10 @@ def main() -> int:
     ap.add_argument("--only", nargs="*", default=None, help="case names (default: all, one after the other)")
     ap.add_argument("--force", action="store_true", help="rerun cases whose run.json exists")
     ap.add_argument("--list", action="store_true", help="list the cases and exit")
+    ap.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
+                    help="extra `run --set` overrides for every case (added to a case's own), e.g. loop.consistency=3")
     a = ap.parse_args()
-    all_cases = cases(a.out)
+    all_cases = [with_overrides(c, a.set) for c in cases(a.out)]
     if a.list:
         for c in all_cases:
             print(c["name"], c.get("perturb", ""), " ".join(c["args"]))

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from ..errors import ConfigError, ModelError
@@ -70,9 +72,35 @@ def _configs(cfg_path: Path, args):
     return cfg, loop_cfg
 
 
+def _stop_on_sigterm():
+    """SIGTERM (kill, timeout, a job scheduler) stops the run like Ctrl-C, so the outputs so far are written.
+    Returns the previous handler (None off the main thread, where signals cannot be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    return signal.signal(signal.SIGTERM, handler)
+
+
+def _ground_truth(gt_poses, res):
+    """Trajectory of the ground-truth poses of the processed frames (the first len(res.poses) selected
+    frames), without the frames that have none; None without ground truth."""
+    import numpy as np
+
+    from ..io.trajectory import Trajectory
+
+    n = len(res.poses)
+    if gt_poses is None or len(gt_poses) < n:
+        return None
+    g = np.asarray(gt_poses[:n])
+    ok = np.isfinite(g).all(axis=(1, 2))
+    return Trajectory(res.stamps[ok], g[ok])
+
+
 def run(args) -> int:
     from ..io.sequences import open_sequence
-    from ..io.trajectory import Trajectory
     from ..slam.config import default_config_path
     from ..slam.depth_source import NetDepth, SensorDepth
     from ..slam.motion_model import MotionModel
@@ -127,22 +155,20 @@ def run(args) -> int:
              "loop_closing": not args.no_loop, "slam_config": system.cfg.to_dict(),
              "loop_config": dataclasses.asdict(loop_cfg)}
 
+    old_term = _stop_on_sigterm()
     try:
         res = system.run(seq, progress=not args.no_progress)
     except BaseException as e:
         res = getattr(e, "slam_result", None)
         if res is not None:
-            s = write_outputs(res, out, extra)
+            s = write_outputs(res, out, extra, gt=_ground_truth(gt_poses, res))
             print(f"\nstopped after {s['frames']} frames; outputs so far written to {out}", file=sys.stderr)
             print(timing_table(s), file=sys.stderr)
         raise
-    gt = None
-    if gt_poses is not None and len(gt_poses) == len(res.poses):
-        import numpy as np
-
-        ok = np.isfinite(gt_poses).all(axis=(1, 2))
-        gt = Trajectory(res.stamps[ok], gt_poses[ok])
-    s = write_outputs(res, out, extra, gt=gt)
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+    s = write_outputs(res, out, extra, gt=_ground_truth(gt_poses, res))
     print(timing_table(s))
     print(f"outputs written to {out}")
     return 0

@@ -236,9 +236,14 @@ def init_lineage(path: str | Path) -> dict:
     p = Path(path)
     ck = ckpt_io.load_checkpoint(p / "weights.pt" if p.is_dir() else p)
     prev = ck.get("init") or {}
+    elapsed = (ck.get("train_state") or {}).get("elapsed_s")
+    log = (p if p.is_dir() else p.parent) / METRICS_NAME
+    if elapsed is None and log.is_file():  # weights.pt of older exports: the log's last training time
+        recs = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+        elapsed = max((float(r.get("elapsed_s", 0.0)) for r in recs), default=0.0)
     return {"from": str(path),
             "iterations": int(ck.get("iteration", 0)) + int(prev.get("iterations", 0)),
-            "elapsed_s": float((ck.get("train_state") or {}).get("elapsed_s", 0.0)) + float(prev.get("elapsed_s", 0.0))}
+            "elapsed_s": float(elapsed or 0.0) + float(prev.get("elapsed_s", 0.0))}
 
 
 def copy_init_logs(init: str | Path, out_dir: Path) -> None:
