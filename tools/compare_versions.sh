@@ -4,7 +4,8 @@
 # `eval consistency` (one global scale), written to models/NAME/eval_depth_800-1000-5.json and
 # eval_consistency_800-1000-5.json; then the validation AbsRel of each training log (frames 800:1000:10) at
 # equal iterations, and the trained ARN's residual rotation against the dataset poses (tools/arn_residual.py).
-#   tools/compare_versions.sh [ITERATION]     (default 2500: the iteration the V2/V3 models were stopped at)
+#   tools/compare_versions.sh [ITERATION]     (default 2500; V2/V3 were stopped at 4327, as V1's first stage)
+# 'iters' is each model's total; V1's log column reads its first stage (init_metrics.jsonl).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
@@ -26,10 +27,13 @@ for m in ("7scenes", "7scenes-v2", "7scenes-v3"):
     d = Path("models") / m
     e = json.loads((d / "eval_depth_800-1000-5.json").read_text())
     c = json.loads((d / "eval_consistency_800-1000-5.json").read_text())
-    recs = [json.loads(l) for l in (d / "metrics.jsonl").read_text().splitlines()]
+    # a two-stage model (train.init): its stage-1 log holds the iterations comparable with the others
+    log = d / "init_metrics.jsonl" if (d / "init_metrics.jsonl").is_file() else d / "metrics.jsonl"
+    recs = [json.loads(l) for l in log.read_text().splitlines()]
     val = [r for r in recs if r.get("type") == "val" and "abs_rel" in r]
     at = [r for r in val if r["iteration"] <= it]
-    last = max(r["iteration"] for r in recs if "iteration" in r)
+    last = json.loads((d / "model.json").read_text())["training"].get("total_iterations") or \
+        max(r["iteration"] for r in recs if "iteration" in r)
     v = f"{at[-1]['abs_rel']:.4f} (it {at[-1]['iteration']})" if at else "n/a"
     print(f"{m:12} {last:5d} {e['abs_rel']:7.4f} {e['a1']:6.4f} {c['scale_cv']:8.4f} {c['fitness']:7.4f} | {v}")
 PY

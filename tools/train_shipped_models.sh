@@ -23,6 +23,12 @@ for name in "${names[@]}"; do
   echo $! > "runs/$name/pid"
   wait "$(cat "runs/$name/pid")"
   if [ "$name" = 7scenes ]; then
+    # stage 2 of the shipped model: 85 more minutes from the stage-1 weights (fresh Adam state); model.json
+    # training.init / total_iterations and init_metrics.jsonl record stage 1
+    mkdir -p runs/7scenes-cont
+    echo "[$name] stage 2 (train.init=models/7scenes) -> models/$name ($(date -u +%H:%M:%S))"
+    $PY -m pseudo_rgbd train --config configs/train/7scenes.yaml train.init=models/7scenes \
+      train.out_dir=runs/7scenes-cont train.max_minutes=85 --export models/7scenes >> runs/7scenes-cont/train.log 2>&1
     echo "[$name] eval depth 800:1000:5"
     $PY -m pseudo_rgbd eval depth --model models/7scenes --data "${PSEUDO_RGBD_DATA:-../shared/data}/7scenes-redkitchen" \
       --frames 800:1000:5 --max-depth 10 --json models/7scenes/eval_depth_800-1000-5.json --threads 1 \

@@ -1,6 +1,8 @@
 # Shipped model models/7scenes: SC-Depth V1 trained from scratch on 7-Scenes redkitchen frames 0-799 only
-# (frames 800-999 are the held-out depth evaluation set). Sized for CPU training in ~70 minutes on a busy
-# 2-core machine; see models/7scenes/README.md for the measured speed and metrics.
+# (frames 800-999 are the held-out depth evaluation set). Sized for CPU training on a busy 2-core machine, in
+# two stages (tools/train_shipped_models.sh 7scenes): this config (70 minutes), then 85 more minutes from those
+# weights with `train.init=models/7scenes train.out_dir=runs/7scenes-cont train.max_minutes=85`. The measured
+# speed and metrics are in models/7scenes/model.json (training.init: stage 1) and its metrics logs.
 # Keys not listed here take the defaults of configs/train/default.yaml.
 data:
   kind: sequence  # a 7-Scenes folder read by open_sequence (colour, depth in mm, poses)

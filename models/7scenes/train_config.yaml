@@ -1,4 +1,4 @@
-# training config of this model (4327 iterations)
+# training config of this model (3327 iterations)
 data:  # Where the training snippets come from and how frames are prepared.
   kind: sequence  # sequence (any open_sequence input) | sc_depth_pl (training/<scene>/*.jpg) | synthetic | rectified (pseudo-rgbd rectify output)
   path: $DATA/7scenes-redkitchen  # video file, image folder, 7-Scenes/TUM/KITTI folder or sc_depth_pl root; leading $DATA = shared data
@@ -15,6 +15,7 @@ data:  # Where the training snippets come from and how frames are prepared.
   synth_frames: 120  # synthetic: frames per generated sequence
   synth_seeds: [1, 2, 3]  # synthetic: training seeds (demo uses 0)
   synth_val_seed: 100  # synthetic: seed of the validation sequence
+  synth_moving: 0  # synthetic: independently moving objects in every generated sequence
 augment:  # Augmentations applied identically to the 3 frames of a snippet; K follows the image.
   enabled: true  # master switch (validation never augments)
   scale_max: 1.15  # random up-scale in [1, scale_max] then random crop back to the training size
@@ -48,16 +49,16 @@ optim:  # Adam optimiser.
   batch_size: 4  # snippets per iteration per process
   grad_clip: 0.0  # clip the global gradient norm to this (0 = off)
 train:  # Loop length, budgets, logging, checkpointing, reproducibility.
-  out_dir: runs/7scenes  # checkpoints, metrics.jsonl, previews/ go here
-  init: null  # start from these weights: a training checkpoint or a model folder with weights.pt
+  out_dir: runs/7scenes-cont  # checkpoints, metrics.jsonl, previews/ go here
+  init: models/7scenes  # start from these weights: a training checkpoint or a model folder with weights.pt
   max_iterations: 200000  # stop after this many optimiser iterations
-  max_minutes: 110.0  # stop gracefully after this much training wall time, summed over resumes (0 = off)
+  max_minutes: 85.0  # stop gracefully after this much training wall time, summed over resumes (0 = off)
   ckpt_every: 100  # write last.ckpt every N iterations (and always at the end)
   val_every: 250  # validate every N iterations (and at the end); 0 = only at the end
   log_every: 10  # append a train record to metrics.jsonl every N iterations
   preview_every: 250  # write a colourised depth PNG every N iterations (0 = off)
   seed: 0  # seeds torch/numpy/random, the data order and the augmentations
-  num_threads: 2  # torch.set_num_threads (CPU)
+  num_threads: 1  # torch.set_num_threads (CPU)
   num_workers: 0  # DataLoader worker processes (0 = in the main process)
   device: auto  # auto (cuda if available else cpu) | cpu | cuda | cuda:N
   max_bad_steps: 20  # this many NaN/Inf losses or gradients in a row stop training with an error
