@@ -215,29 +215,32 @@ def truncate_jsonl(path: Path, max_iteration: int) -> None:
     os.replace(tmp, path)
 
 
-def load_init_weights(path: str | Path) -> tuple[dict, dict, dict]:
-    """(depth state_dict, pose state_dict, config dict) from a training checkpoint or a model folder.
-
-    A model folder must contain ``weights.pt`` (written by export: the same keys as a checkpoint's
-    depth_net / pose_net / config); a file is read as a training checkpoint.
-    """
+def init_checkpoint_file(path: str | Path) -> Path:
+    """The checkpoint file behind --init: a model folder's ``weights.pt`` (written by export: the same keys
+    as a checkpoint's depth_net / pose_net / config), else the path itself (a training checkpoint)."""
     p = Path(path)
     if p.is_dir():
         w = p / "weights.pt"
         if not w.is_file():
             raise ModelError(f"--init {p}: model folder has no weights.pt (re-export it, or pass a training checkpoint)")
-        p = w
-    ck = ckpt_io.load_checkpoint(p)
+        return w
+    return p
+
+
+def load_init_weights(path: str | Path) -> tuple[dict, dict, dict]:
+    """(depth state_dict, pose state_dict, config dict) from a training checkpoint or a model folder."""
+    ck = ckpt_io.load_checkpoint(init_checkpoint_file(path))
     return ck["depth_net"], ck["pose_net"], ck.get("config", {})
 
 
-def init_lineage(path: str | Path) -> dict:
-    """What --init weights carry over: {"from", "iterations", "elapsed_s"} summed over their own init chain."""
-    p = Path(path)
-    ck = ckpt_io.load_checkpoint(p / "weights.pt" if p.is_dir() else p)
+def init_lineage(path: str | Path, ck: dict | None = None) -> dict:
+    """What --init weights carry over: {"from", "iterations", "elapsed_s"} summed over their own init chain.
+    ck: the already loaded init checkpoint (else it is read from ``path``)."""
+    f = init_checkpoint_file(path)
+    ck = ck if ck is not None else ckpt_io.load_checkpoint(f)
     prev = ck.get("init") or {}
     elapsed = (ck.get("train_state") or {}).get("elapsed_s")
-    log = (p if p.is_dir() else p.parent) / METRICS_NAME
+    log = f.parent / METRICS_NAME
     if elapsed is None and log.is_file():  # weights.pt of older exports: the log's last training time
         recs = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
         elapsed = max((float(r.get("elapsed_s", 0.0)) for r in recs), default=0.0)
@@ -247,11 +250,9 @@ def init_lineage(path: str | Path) -> dict:
 
 
 def copy_init_logs(init: str | Path, out_dir: Path) -> None:
-    """out_dir/init_metrics.jsonl = the init model folder's own init logs followed by its metrics.jsonl."""
-    p = Path(init)
-    parts = [p / INIT_METRICS_NAME, p / METRICS_NAME] if p.is_dir() else [p.parent / INIT_METRICS_NAME,
-                                                                         p.parent / METRICS_NAME]
-    text = "".join(q.read_text() for q in parts if q.is_file())
+    """out_dir/init_metrics.jsonl = the init weights' own init logs followed by their metrics.jsonl."""
+    d = init_checkpoint_file(init).parent
+    text = "".join(q.read_text() for q in (d / INIT_METRICS_NAME, d / METRICS_NAME) if q.is_file())
     if text:
         (out_dir / INIT_METRICS_NAME).write_text(text)
 
@@ -360,23 +361,21 @@ class Trainer:
                 truncate_jsonl(self.out / METRICS_NAME, state["iteration"])
                 print(f"[train] resumed from {rpath} at iteration {state['iteration']}", flush=True)
         elif self.init:
-            dsd, psd, _ = load_init_weights(self.init)
+            ick = ckpt_io.load_checkpoint(init_checkpoint_file(self.init))
             try:
-                depth_net.load_state_dict(dsd)
-                pose_net.load_state_dict(psd)
+                depth_net.load_state_dict(ick["depth_net"])
+                pose_net.load_state_dict(ick["pose_net"])
             except RuntimeError as e:
                 raise ModelError(f"--init {self.init}: weights do not match model {cfg.model} ({str(e).splitlines()[0]})") from None
             arn_note = ""
-            if arn is not None and Path(self.init).is_file():  # a v2 checkpoint also initialises the ARN
-                ick = ckpt_io.load_checkpoint(self.init)
-                if "arn" in ick:
-                    try:
-                        arn.load_state_dict(ick["arn"])
-                        arn_note = " (ARN too)"
-                    except RuntimeError as e:
-                        raise ModelError(f"--init {self.init}: ARN weights do not match section v2 "
-                                         f"({str(e).splitlines()[0]})") from None
-            lineage = init_lineage(self.init)
+            if arn is not None and "arn" in ick:  # a v2 training checkpoint also initialises the ARN
+                try:
+                    arn.load_state_dict(ick["arn"])
+                    arn_note = " (ARN too)"
+                except RuntimeError as e:
+                    raise ModelError(f"--init {self.init}: ARN weights do not match section v2 "
+                                     f"({str(e).splitlines()[0]})") from None
+            lineage = init_lineage(self.init, ick)
             if main:
                 copy_init_logs(self.init, self.out)
                 print(f"[train] initialised from {self.init}{arn_note} ({lineage['iterations']} iterations)", flush=True)
