@@ -21,7 +21,8 @@ Cases and goals:
 - 7s-black / 7s-freeze / 7s-drop: 7-Scenes, models/7scenes, with black:400:430, freeze:400:430,
   drop:400:500. Recovery = processed frames with index >= STOP (the first unperturbed frame) that are
   lost before the first tracked one (0 when tracking resumes at STOP); goal <= 10, tracking resumed by
-  relocalisation (relocalizations >= 1 if frames were lost) or never lost, and ATE Sim(3) over the
+  relocalisation or never lost (resumed_by: the last of run.json stats relocalized_frames /
+  segment_starts from START to that frame; "new map segment" misses the goal), and ATE Sim(3) over the
   tracked frames (not in lost_frames) <= 0.10 m.
 --set KEY=VALUE ... adds `run --set` overrides to every case (SLAM keys, loop.KEY for configs/loop.yaml).
 Prints a table and writes OUT/summary.json.
@@ -163,19 +164,32 @@ def end_to_start_drift(ref, est) -> dict:
             "gt_first_last_m": float(np.linalg.norm(G[:3, 3])), "path_m": path, "ate_sim3": a["rmse"]}
 
 
-def recovery(run: dict, frames: dict, stop: int) -> dict:
-    """Frames lost from the end of the perturbation (index >= stop) until the first tracked one."""
+def recovery(run: dict, frames: dict, start: int, stop: int) -> dict:
+    """Frames lost from the end of the perturbation (index >= stop) until the first tracked one, and how
+    tracking resumed: "never lost" (no lost frame from start on), "relocalisation" or "new map segment"
+    (the last of run.json stats relocalized_frames / segment_starts between start and that frame)."""
     lost = set(run["lost_frames"])
     after = [i for i in frames["index"] if i >= stop]
-    n = 0
+    n, first = 0, None
     for i in after:
         if i not in lost:
+            first = i
             break
         n += 1
     else:
         n = None  # never recovered
     lost_after = sorted(i for i in lost if i >= stop)
-    return {"recovery_frames": n, "lost_total": len(lost), "lost_after_stop": len(lost_after),
+    st = run.get("stats", {})
+    end = first if first is not None else np.inf
+    events = sorted([(i, "relocalisation") for i in st.get("relocalized_frames", []) if start <= i <= end]
+                    + [(i, "new map segment") for i in st.get("segment_starts", []) if start <= i <= end])
+    if not any(start <= i <= end for i in lost):
+        how = "never lost"
+    elif first is None:
+        how = None
+    else:
+        how = events[-1][1] if events else "tracking"  # "tracking": lost frames, then tracked without either
+    return {"recovery_frames": n, "resumed_by": how, "lost_total": len(lost), "lost_after_stop": len(lost_after),
             "lost_first": min(lost) if lost else None, "lost_last": max(lost) if lost else None}
 
 
@@ -235,9 +249,9 @@ def run_case(c: dict, out: Path, force: bool) -> dict:
         if c["group"] == "room":
             r.update(end_to_start_drift(ref, est))
     if "perturb" in c:
-        stop = int(c["perturb"].split(":")[2])
+        start, stop = (int(v) for v in c["perturb"].split(":")[1:3])
         r["perturb"] = c["perturb"]
-        r.update(recovery(run, frames or {"index": []}, stop))
+        r.update(recovery(run, frames or {"index": []}, start, stop))
         ta = tracked_ate(od, run, frames)
         if ta:
             r["ate_tracked_sim3"] = ta["tracked"]
@@ -267,10 +281,11 @@ def judge(rows: dict[str, dict]) -> list[str]:
         a = rows.get(n)
         if a and "recovery_frames" in a:
             rec = a["recovery_frames"]
-            by_reloc = a["lost_total"] == 0 or a["relocalizations"] >= 1
+            by_reloc = a.get("resumed_by") in ("never lost", "relocalisation")
             ok = (rec is not None and rec <= RECOVERY_GOAL and by_reloc
                   and a.get("ate_tracked_sim3", np.inf) <= ROBUST_ATE_GOAL)
-            lines.append(f"{n} ({a['perturb']}): recovery {rec} frames after the perturbation, lost {a['lost_total']}"
+            lines.append(f"{n} ({a['perturb']}): recovery {rec} frames after the perturbation by "
+                         f"{a.get('resumed_by')}, lost {a['lost_total']}"
                          f" (after stop {a['lost_after_stop']}), relocs {a['relocalizations']}, segments "
                          f"{a['segments']}, ATE tracked sim3 {a.get('ate_tracked_sim3', float('nan')):.4f} m -> "
                          f"{'MET' if ok else 'MISS'}")

@@ -60,7 +60,8 @@ class SlamObserver:
 
 @dataclass
 class FrameRecord:
-    """Per input frame: source index, timestamp, reference keyframe and pose relative to it, status."""
+    """Per input frame: source index, timestamp, reference keyframe and pose relative to it, status
+    (event: "reloc" = relocalised after a loss, "new_segment" = a new map segment started on it, else "")."""
 
     index: int
     timestamp: float
@@ -68,6 +69,7 @@ class FrameRecord:
     T_ref_c: np.ndarray
     tracked: bool
     n_inliers: int
+    event: str = ""
 
 
 @dataclass
@@ -166,7 +168,7 @@ class System:
             self.closer.after_correction = self.local_mapping.global_ba
         self._n_loop_events = 0
         self.tracker = Tracker(cfg, self.K, tw, th, self.map, self.local_mapping, self.relocalizer,
-                               lc.reloc_max_frames)
+                               lc.reloc_max_frames, lc.segment_min_points)
         self.records: list[FrameRecord] = []
         self.timing = {k: 0.0 for k in TIMING_KEYS}
         self.total_frames = total_frames
@@ -238,7 +240,8 @@ class System:
             self.motion.update(last.T_wc, f.T_wc)
         ref = tr.ref_kf
         T_ref_c = rigid(inv_T(ref.T_wc) @ f.T_wc)
-        rec = FrameRecord(fd.index, fd.timestamp, ref.id, T_ref_c, res.tracked, res.n_inliers)
+        event = "reloc" if res.relocalized else ("new_segment" if res.reinitialised else "")
+        rec = FrameRecord(fd.index, fd.timestamp, ref.id, T_ref_c, res.tracked, res.n_inliers, event)
         self.records.append(rec)
         self.timing["tracking"] += time.perf_counter() - t
 
@@ -383,6 +386,8 @@ class System:
             stats={"ba_runs": self.local_mapping.n_ba, "global_ba_runs": self.local_mapping.n_global_ba,
                    "global_ba_s": round(self.local_mapping.global_ba_s, 3), "kf_culled": self.local_mapping.n_kf_culled,
                    "points_culled": self.local_mapping.n_pt_culled, "segments": self.tracker.n_segments,
+                   "relocalized_frames": [r.index for r in self.records if r.event == "reloc"],
+                   "segment_starts": [r.index for r in self.records if r.event == "new_segment"],
                    "loop_events": [{"kf": e.kf_id, "candidate": e.cand_id, "inliers": e.n_inliers,
                                     "merged_segments": e.merged_segments, "keyframes": e.n_keyframes,
                                     "error_before": round(float(e.error_before), 6),

@@ -22,20 +22,22 @@ from .optimizer import Intrinsics, optimize_pose
 
 @dataclass
 class TrackResult:
-    """Outcome for one frame: tracked flag, inliers (map points), whether a keyframe was inserted."""
+    """Outcome for one frame: tracked flag, inliers (map points), whether a keyframe was inserted,
+    whether a new map segment started on it (reinitialised) or it was relocalised after a tracking loss."""
 
     tracked: bool
     n_inliers: int
     n_matches_last: int
     new_keyframe: KeyFrame | None
     reinitialised: bool
+    relocalized: bool = False
 
 
 class Tracker:
     """Tracks frames against the map; creates keyframes (and their new points) in this thread."""
 
     def __init__(self, cfg: SlamConfig, K: Intrinsics, width: int, height: int, slam_map: Map, local_mapping=None,
-                 relocalizer=None, reloc_max_frames: int = 10):
+                 relocalizer=None, reloc_max_frames: int = 10, segment_min_points: int = 0):
         self.cfg = cfg
         self.K = K
         self.w, self.h = width, height
@@ -51,6 +53,7 @@ class Tracker:
         self._max_segment = 0
         self.relocalizer = relocalizer  # loop.Relocalizer or None (then a new segment starts when lost)
         self.reloc_max_frames = reloc_max_frames
+        self.segment_min_points = segment_min_points  # keypoints with depth a new segment needs (else stay lost)
         self.lost = False  # tracking failed; only relocalisation is tried until it succeeds or times out
         self.n_lost = 0  # consecutive lost frames
         self.n_relocalized = 0  # successful relocalisations (pose + local map tracked)
@@ -184,7 +187,8 @@ class Tracker:
 
     def _track_lost(self, f: Frame, T_wc_pred: np.ndarray) -> TrackResult:
         """A frame while tracking is lost: relocalisation only; after reloc_max_frames failed frames
-        a new map segment (fresh id) starts at the predicted pose so the run goes on."""
+        a new map segment (fresh id) starts at the predicted pose so the run goes on, on the first frame
+        with segment_min_points keypoints with depth (a black frame starts none)."""
         n_inl = self._relocalize(f)
         if n_inl > 0:
             self.n_relocalized += 1
@@ -193,10 +197,11 @@ class Tracker:
             f.tracked = True
             self._adopt_segment()
             self.last = f
-            return TrackResult(True, n_inl, 0, None, False)
+            return TrackResult(True, n_inl, 0, None, False, relocalized=True)
         self.n_lost += 1
         f.tracked = False
-        if self.relocalizer is None or self.n_lost > self.reloc_max_frames:
+        enough = int(np.count_nonzero(f.depth_kp > 0)) >= self.segment_min_points
+        if enough and (self.relocalizer is None or self.n_lost > self.reloc_max_frames):
             self._max_segment = max([self._max_segment, self.segment]
                                     + [k.segment for k in list(self.map.keyframes.values())])
             self.segment = self._max_segment + 1

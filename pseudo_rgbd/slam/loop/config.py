@@ -69,6 +69,7 @@ class LoopConfig:
     reloc_inlier_px: float = _L.inlier_px
     reloc_min_inliers: int = _L.min_inliers
     reloc_max_frames: int = 10  # lost frames tried by relocalisation before tracking starts a new map segment
+    segment_min_points: int = 100  # a new map segment starts only on a frame with this many keypoints with depth
 
     # ------------------------------------------------------------------------------ module params
     def verify_params(self) -> VerifyParams:

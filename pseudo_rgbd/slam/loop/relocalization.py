@@ -150,6 +150,7 @@ def relocalize_against(desc: np.ndarray, uv: np.ndarray, K: np.ndarray, image_si
     if r is None or r[1].sum() < p.min_pnp_inliers:
         return None
     T_cw = r[0]
+    ia, Xw_m, ids_m = ia[r[1]], Xw_m[r[1]], ids_m[r[1]]  # refine on the RANSAC inliers (ORB-SLAM2 does too)
 
     def opt(T, kp, X):
         if refine is not None:
