@@ -86,6 +86,21 @@ def test_ranking_ignores_unconfident_pairs():
     assert only_zero.item() == 0.0
 
 
+def test_confident_ranking_cannot_be_lowered_by_growing_the_depth_scale():
+    g = torch.Generator().manual_seed(0)
+    pseudo = torch.rand(2, 1, 16, 20, generator=g) + 0.5
+    pred = pseudo + 0.3 * torch.rand(2, 1, 16, 20, generator=g)  # roughly ordered like the pseudo depth
+    ms = torch.rand(2, 1, 16, 20, generator=g)
+
+    def loss(d, mode):
+        return confident_ranking_loss(d, pseudo, ms, generator=torch.Generator().manual_seed(1), normalize=mode)
+
+    assert loss(10 * pred, "mean").item() == pytest.approx(loss(pred, "mean").item(), rel=1e-5)
+    assert loss(10 * pred, "none").item() < 0.5 * loss(pred, "none").item()  # raw depth: a bigger scale "helps"
+    with pytest.raises(ValueError, match="rank_normalize"):
+        loss(pred, "median")
+
+
 def test_ranking_is_finite_for_huge_depth_differences():
     da = torch.tensor([0.0, 1e30], requires_grad=True)
     db = torch.tensor([1e6, 0.0], requires_grad=True)
@@ -196,8 +211,13 @@ def test_v3_losses_scale_invariant_and_rank_prefers_correct_order(room):
     assert good["normal"].item() < 1e-5 and good["ern"].item() < 1e-5
     inverted = 1.0 / d  # reversed far/near order
     bad = v3_losses(img_t, [img_t], inverted, [inverted], [ones], [ones], Kt, pseudo, ms, V3Config(), g)
-    assert bad["rank"].item() > good["rank"].item() + 0.3
+    assert bad["rank"].item() > good["rank"].item() + 0.2  # on depth / image mean (default), margins ~0.5
     assert bad["normal"].item() > 0.1
+    raw = V3Config(rank_normalize="none")  # raw depth (sc_depth_pl): metre-sized differences
+    good_raw = v3_losses(img_t, [img_t], d, [d], [ones], [ones], Kt, pseudo, ms, raw, torch.Generator().manual_seed(0))
+    bad_raw = v3_losses(img_t, [img_t], inverted, [inverted], [ones], [ones], Kt, pseudo, ms, raw,
+                        torch.Generator().manual_seed(0))
+    assert bad_raw["rank"].item() > good_raw["rank"].item() + 0.3
     total = 0.1 * (good["normal"] + good["rank"] + good["ern"])
     assert good["total"].item() == pytest.approx(total.item(), rel=1e-6)
     # rebuilding M_s internally (ms=None) works from the same tensors

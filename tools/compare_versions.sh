@@ -4,12 +4,13 @@
 # `eval consistency` (one global scale), written to models/NAME/eval_depth_800-1000-5.json and
 # eval_consistency_800-1000-5.json; then the validation AbsRel of each training log (frames 800:1000:10) at
 # equal iterations, and the trained ARN's residual rotation against the dataset poses (tools/arn_residual.py).
-#   tools/compare_versions.sh [ITERATION]     (default 2500; V2/V3 were stopped at 4327, as V1's first stage)
-# 'iters' is each model's total; V1's log column reads its first stage (init_metrics.jsonl).
+#   tools/compare_versions.sh [ITERATION]     (default: the smallest total of the three models)
+# 'iters' is each model's total; the log column counts total iterations over both stages of a two-stage
+# model (its init_metrics.jsonl, then its metrics.jsonl shifted by training.init.iterations).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
-IT=${1:-2500}
+IT=${1:-}
 DATA=${PSEUDO_RGBD_DATA:-../shared/data}/7scenes-redkitchen
 export OMP_WAIT_POLICY=PASSIVE
 for m in 7scenes 7scenes-v2 7scenes-v3; do
@@ -21,21 +22,34 @@ done
 $PY - "$IT" <<'PY'
 import json, sys
 from pathlib import Path
-it = int(sys.argv[1])
+
+
+def val_curve(d: Path) -> list[tuple[int, float]]:
+    """(total iteration, val AbsRel) of a model folder: a two-stage model (train.init) has its stage-1 log in
+    init_metrics.jsonl, and its own log counts from 0 after those iterations."""
+    meta = json.loads((d / "model.json").read_text())["training"]
+    logs = [(d / "init_metrics.jsonl", 0), (d / "metrics.jsonl", (meta.get("init") or {}).get("iterations", 0))]
+    out = []
+    for f, off in logs:
+        if f.is_file():
+            recs = [json.loads(l) for l in f.read_text().splitlines()]
+            out += [(r["iteration"] + off, r["abs_rel"]) for r in recs if r.get("type") == "val" and "abs_rel" in r]
+    return sorted(out)
+
+
+models = ("7scenes", "7scenes-v2", "7scenes-v3")
+curves = {m: val_curve(Path("models") / m) for m in models}
+totals = {m: json.loads((Path("models") / m / "model.json").read_text())["training"].get("total_iterations")
+          or max(i for i, _ in curves[m]) for m in models}
+it = int(sys.argv[1]) if sys.argv[1] else min(totals.values())
 print(f"{'model':12} {'iters':>5} {'AbsRel':>7} {'d1':>6} {'scale_cv':>8} {'fitness':>7} | val AbsRel @<= {it} (log)")
-for m in ("7scenes", "7scenes-v2", "7scenes-v3"):
+for m in models:
     d = Path("models") / m
     e = json.loads((d / "eval_depth_800-1000-5.json").read_text())
     c = json.loads((d / "eval_consistency_800-1000-5.json").read_text())
-    # a two-stage model (train.init): its stage-1 log holds the iterations comparable with the others
-    log = d / "init_metrics.jsonl" if (d / "init_metrics.jsonl").is_file() else d / "metrics.jsonl"
-    recs = [json.loads(l) for l in log.read_text().splitlines()]
-    val = [r for r in recs if r.get("type") == "val" and "abs_rel" in r]
-    at = [r for r in val if r["iteration"] <= it]
-    last = json.loads((d / "model.json").read_text())["training"].get("total_iterations") or \
-        max(r["iteration"] for r in recs if "iteration" in r)
-    v = f"{at[-1]['abs_rel']:.4f} (it {at[-1]['iteration']})" if at else "n/a"
-    print(f"{m:12} {last:5d} {e['abs_rel']:7.4f} {e['a1']:6.4f} {c['scale_cv']:8.4f} {c['fitness']:7.4f} | {v}")
+    at = [(i, v) for i, v in curves[m] if i <= it]
+    v = f"{at[-1][1]:.4f} (it {at[-1][0]})" if at else "n/a"
+    print(f"{m:12} {totals[m]:5d} {e['abs_rel']:7.4f} {e['a1']:6.4f} {c['scale_cv']:8.4f} {c['fitness']:7.4f} | {v}")
 PY
 if [ -f runs/7scenes-v2/last.ckpt ]; then
   $PY tools/arn_residual.py runs/7scenes-v2/last.ckpt --json models/7scenes-v2/arn_residual_rotation.json

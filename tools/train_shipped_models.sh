@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Train, export and evaluate the shipped models one after the other (one training at a time: the CPU is small).
-#   tools/train_shipped_models.sh [NAME ...]      (default: 7scenes kitti synthetic)
+#   tools/train_shipped_models.sh [NAME ...]      (default: 7scenes kitti synthetic; also 7scenes-v2 7scenes-v3
+#   after 7scenes; TEACHER=model.onnx for a real V3 teacher, else the stand-in)
 # Each step resumes: rerunning after an interruption (even kill -9) continues from runs/NAME/last.ckpt, and a
 # finished run (time budget spent) only re-exports. Logs: runs/NAME/train.log, runs/NAME/metrics.jsonl.
 # Outputs: models/NAME/{depth.onnx,pose.onnx,model.json,weights.pt,train_config.yaml,metrics.jsonl}
@@ -13,6 +14,19 @@ names=("$@")
 [ ${#names[@]} -eq 0 ] && names=(7scenes kitti synthetic)
 for name in "${names[@]}"; do
   mkdir -p "runs/$name"
+  if [ "$name" = 7scenes-v2 ] || [ "$name" = 7scenes-v3 ]; then
+    # V2 / V3 = V1's stage 1 (runs/7scenes-stage1, kept by the 7scenes step) + a stage 2 with the V2 / V3 losses
+    # of the same budget as V1's stage 2 (85 minutes, at most its 3327 iterations): equal CPU for all three
+    [ -f runs/7scenes-stage1/weights.pt ] || { echo "[$name] needs runs/7scenes-stage1: run the 7scenes step first" >&2; exit 1; }
+    extra=()
+    [ "$name" = 7scenes-v3 ] && extra=(v3.teacher="${TEACHER:-standin}")
+    echo "[$name] stage 2 from runs/7scenes-stage1 -> models/$name ($(date -u +%H:%M:%S))"
+    $PY -m pseudo_rgbd train --config "configs/train/$name.yaml" train.init=runs/7scenes-stage1 \
+      train.out_dir="runs/$name-cont" train.max_minutes=85 train.max_iterations=3327 "${extra[@]}" \
+      --export "models/$name" >> "runs/$name/train.log" 2>&1
+    du -sh "models/$name"
+    continue
+  fi
   # wait for a training of this run started elsewhere (e.g. by hand with nohup) to finish first
   if [ -f "runs/$name/pid" ] && kill -0 "$(cat "runs/$name/pid")" 2>/dev/null; then
     echo "[$name] waiting for running training pid $(cat "runs/$name/pid")"
@@ -23,6 +37,7 @@ for name in "${names[@]}"; do
   echo $! > "runs/$name/pid"
   wait "$(cat "runs/$name/pid")"
   if [ "$name" = 7scenes ]; then
+    rm -rf runs/7scenes-stage1 && cp -r models/7scenes runs/7scenes-stage1  # the V2 / V3 stage 2 start here
     # stage 2 of the shipped model: 85 more minutes from the stage-1 weights (fresh Adam state); model.json
     # training.init / total_iterations and init_metrics.jsonl record stage 1
     mkdir -p runs/7scenes-cont

@@ -1,6 +1,10 @@
 # SC-DepthV3 on 7-Scenes redkitchen frames 0-799 = configs/train/7scenes.yaml + pseudo-depth losses
 # (thesis ch. 5, eq. 5.13): model.version v3 and the section v3 (= pseudo_rgbd.learning.v3_losses.V3Config),
 # with loss.smooth 0, auto-mask and per-pixel minimum (below). Keys not listed take configs/train/default.yaml.
+# Shipped models/7scenes-v3: two stages of the same budget as models/7scenes (tools/train_shipped_models.sh
+# 7scenes 7scenes-v3): V1's stage 1 (configs/train/7scenes.yaml, 70 minutes, kept as runs/7scenes-stage1), then
+# this config with `train.init=runs/7scenes-stage1 train.max_minutes=85 train.max_iterations=3327` (V1's
+# stage 2 budget). Without train.init it trains V3 from scratch.
 # The teacher is YOURS to supply (pseudo-rgbd ships none):
 #   pseudo-rgbd train --config configs/train/7scenes-v3.yaml --teacher path/to/depth_model.onnx
 # (MiDaS/DPT/LeReS-like, input NCHW RGB in [0,1]; v3.teacher_output=depth for LeReS-style depth outputs) or
@@ -37,6 +41,7 @@ v3:
   rank_weight: 0.1  # delta: confident depth ranking loss L_CDR (eq. 5.10)
   ern_weight: 0.1  # epsilon: edge-aware relative normal loss L_ERN (eq. 5.12)
   tau: 0.15  # ranking tolerance (pairs with ratio within 1 +- tau dropped)
+  rank_normalize: mean  # depth / image mean in L_CDR: on raw depth the net grew its scale 15x (see v3_losses)
   dynamic_ratio: 0.2  # lowest 20% of M_s are dynamic
   global_ratio: 0.1  # random global pairs per image (fraction of H*W)
   ern_anchors: 1000  # edge anchors per image and edge map

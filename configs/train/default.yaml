@@ -91,6 +91,7 @@ v3:  # SC-DepthV3 settings (config section ``v3``; thesis §5.3, weights eq. 5.1
   rank_weight: 0.1  # delta: confident depth ranking loss L_CDR (DRR)
   ern_weight: 0.1  # epsilon: edge-aware relative normal loss L_ERN
   tau: 0.15  # ranking tolerance: pairs with 1/(1+tau) < p*_a/p*_b < 1+tau are ignored
+  rank_normalize: mean  # L_CDR on depth / its image mean (scale-invariant) | none (raw depth, as sc_depth_pl)
   dynamic_ratio: 0.2  # lowest fraction of M_s treated as dynamic
   global_ratio: 0.1  # random global pairs per image, as a fraction of H*W
   ern_anchors: 1000  # edge anchors per image and edge map (image edges, pseudo-normal edges)

@@ -30,6 +30,7 @@ loss:
   use_auto_mask: true  # auto-mask (5.3.1)
   per_pixel_min: true  # per-pixel minimum reprojection over the references (5.3.1)
 v3:
+  rank_normalize: none  # raw depth in L_CDR, as when tools/compare_moving.sh was measured (session 4)
   teacher: standin  # stand-in teacher from the exact depth (see the header)
 optim:
   lr: 2.0e-4  # fine-tuning rate (models/synthetic trained at 5e-4)

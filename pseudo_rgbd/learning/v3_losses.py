@@ -11,7 +11,8 @@
   random global pairs.  Label from the pseudo depths p*: l = +1 if p*_a/p*_b >= 1+tau, -1 if
   <= 1/(1+tau), else 0 (tau = 0.15); pairs with l = 0 (or an invalid pseudo depth) are dropped.
   phi = log(1 + exp(-l (d_a - d_b))) on the predicted depths d, evaluated as softplus (no overflow);
-  L_CDR = mean phi over the kept pairs.
+  L_CDR = mean phi over the kept pairs.  Deviation (``rank_normalize: mean``, the default): d is the depth
+  divided by its image mean, so that growing the depth scale cannot lower L_CDR (``none``: raw depth).
 * LSR, normal matching (eq. 5.11): L_N = mean over valid pixels of ||n - n*||_1 (sum over x,y,z), n from the
   predicted depth, n* from the pseudo depth (``depth_to_normals``).  sc_depth_pl averages over the three
   components too, i.e. 1/3 of this value.
@@ -49,6 +50,7 @@ class V3Config:
     rank_weight: float = 0.1  # delta: confident depth ranking loss L_CDR (DRR)
     ern_weight: float = 0.1  # epsilon: edge-aware relative normal loss L_ERN
     tau: float = 0.15  # ranking tolerance: pairs with 1/(1+tau) < p*_a/p*_b < 1+tau are ignored
+    rank_normalize: str = "mean"  # L_CDR on depth / its image mean (scale-invariant) | none (raw depth, as sc_depth_pl)
     dynamic_ratio: float = 0.2  # lowest fraction of M_s treated as dynamic
     global_ratio: float = 0.1  # random global pairs per image, as a fraction of H*W
     ern_anchors: int = 1000  # edge anchors per image and edge map (image edges, pseudo-normal edges)
@@ -173,11 +175,20 @@ def sample_ranking_pairs(ms: torch.Tensor, dynamic_ratio: float = 0.2, global_ra
 
 def confident_ranking_loss(pred_depth: torch.Tensor, pseudo_depth: torch.Tensor, ms: torch.Tensor,
                            tau: float = 0.15, dynamic_ratio: float = 0.2, global_ratio: float = 0.1,
-                           generator: torch.Generator | None = None) -> torch.Tensor:
-    """L_CDR (eq. 5.10) with dynamic-focused sampling from M_s."""
+                           generator: torch.Generator | None = None, normalize: str = "mean") -> torch.Tensor:
+    """L_CDR (eq. 5.10) with dynamic-focused sampling from M_s.
+
+    normalize "mean": the predicted depths are divided by their image mean first. On raw depth (the thesis'
+    and sc_depth_pl's phi) the loss falls when the network merely grows its (arbitrary, monocular) scale:
+    measured on 7-Scenes, a V3 stage 2 from V1 weights grew the depth 15x and its validation AbsRel went from
+    0.18 to 0.36 within 250 iterations (~2100 in), while L_CDR fell from 0.55 to 0.14."""
+    if normalize not in ("mean", "none"):
+        raise ValueError(f"v3.rank_normalize {normalize!r}: expected 'mean' or 'none'")
     B = pred_depth.shape[0]
     ia, ib = sample_ranking_pairs(ms.detach(), dynamic_ratio, global_ratio, generator)
     d = pred_depth.reshape(B, -1)
+    if normalize == "mean":
+        d = d / d.mean(1, keepdim=True).clamp(min=EPS)
     p = pseudo_depth.reshape(B, -1).to(d.dtype)
     labels = ordinal_labels(torch.gather(p, 1, ia), torch.gather(p, 1, ib), tau)
     return ranking_loss(torch.gather(d, 1, ia), torch.gather(d, 1, ib), labels)
@@ -281,8 +292,8 @@ def v3_losses(tgt_img, ref_imgs, tgt_depth, ref_depths, poses, poses_inv, K, pse
         valid = _erode(_valid_depth(pseudo))
     zero = tgt_depth.sum() * 0
     l_n = normal_matching_loss(n_pred, n_pseudo, valid) if cfg.normal_weight else zero
-    l_r = (confident_ranking_loss(tgt_depth, pseudo, ms, cfg.tau, cfg.dynamic_ratio, cfg.global_ratio, generator)
-           if cfg.rank_weight else zero)
+    l_r = (confident_ranking_loss(tgt_depth, pseudo, ms, cfg.tau, cfg.dynamic_ratio, cfg.global_ratio, generator,
+                                  cfg.rank_normalize) if cfg.rank_weight else zero)
     l_e = edge_relative_normal_loss(n_pred, n_pseudo, tgt_img, pseudo, cfg, generator) if cfg.ern_weight else zero
     total = cfg.normal_weight * l_n + cfg.rank_weight * l_r + cfg.ern_weight * l_e
     return {"normal": l_n, "rank": l_r, "ern": l_e, "total": total}
