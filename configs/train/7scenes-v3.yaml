@@ -4,7 +4,8 @@
 # Shipped models/7scenes-v3: two stages of the same budget as models/7scenes (tools/train_shipped_models.sh
 # 7scenes 7scenes-v3): V1's stage 1 (configs/train/7scenes.yaml, 70 minutes, kept as runs/7scenes-stage1), then
 # this config with `train.init=runs/7scenes-stage1 train.max_minutes=85 train.max_iterations=3327` (V1's
-# stage 2 budget). Without train.init it trains V3 from scratch.
+# stage 2 budget). Without train.init it trains V3 from scratch. The committed model's stage 2 was stopped
+# after 2003 iterations (58 minutes; session 5), short of that budget: see its model.json and metrics.jsonl.
 # The teacher is YOURS to supply (pseudo-rgbd ships none):
 #   pseudo-rgbd train --config configs/train/7scenes-v3.yaml --teacher path/to/depth_model.onnx
 # (MiDaS/DPT/LeReS-like, input NCHW RGB in [0,1]; v3.teacher_output=depth for LeReS-style depth outputs) or
