@@ -24,10 +24,9 @@ import json, sys
 from pathlib import Path
 
 
-def val_curve(d: Path) -> list[tuple[int, float]]:
-    """(total iteration, val AbsRel) of a model folder: a two-stage model (train.init) has its stage-1 log in
-    init_metrics.jsonl, and its own log counts from 0 after those iterations."""
-    meta = json.loads((d / "model.json").read_text())["training"]
+def val_curve(d: Path, meta: dict) -> list[tuple[int, float]]:
+    """(total iteration, val AbsRel) of a model folder (meta: its model.json "training"): a two-stage model
+    (train.init) has its stage-1 log in init_metrics.jsonl, and its own log counts from 0 after those."""
     logs = [(d / "init_metrics.jsonl", 0), (d / "metrics.jsonl", (meta.get("init") or {}).get("iterations", 0))]
     out = []
     for f, off in logs:
@@ -38,9 +37,9 @@ def val_curve(d: Path) -> list[tuple[int, float]]:
 
 
 models = ("7scenes", "7scenes-v2", "7scenes-v3")
-curves = {m: val_curve(Path("models") / m) for m in models}
-totals = {m: json.loads((Path("models") / m / "model.json").read_text())["training"].get("total_iterations")
-          or max(i for i, _ in curves[m]) for m in models}
+metas = {m: json.loads((Path("models") / m / "model.json").read_text())["training"] for m in models}
+curves = {m: val_curve(Path("models") / m, metas[m]) for m in models}
+totals = {m: metas[m].get("total_iterations") or max(i for i, _ in curves[m]) for m in models}
 it = int(sys.argv[1]) if sys.argv[1] else min(totals.values())
 print(f"{'model':12} {'iters':>5} {'AbsRel':>7} {'d1':>6} {'scale_cv':>8} {'fitness':>7} | val AbsRel @<= {it} (log)")
 for m in models:

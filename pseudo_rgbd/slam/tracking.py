@@ -200,8 +200,8 @@ class Tracker:
             return TrackResult(True, n_inl, 0, None, False, relocalized=True)
         self.n_lost += 1
         f.tracked = False
-        enough = int(np.count_nonzero(f.depth_kp > 0)) >= self.segment_min_points
-        if enough and (self.relocalizer is None or self.n_lost > self.reloc_max_frames):
+        if ((self.relocalizer is None or self.n_lost > self.reloc_max_frames)
+                and np.count_nonzero(f.depth_kp > 0) >= self.segment_min_points):
             self._max_segment = max([self._max_segment, self.segment]
                                     + [k.segment for k in list(self.map.keyframes.values())])
             self.segment = self._max_segment + 1
