@@ -85,45 +85,62 @@ def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarr
     stf = st.astype(np.float64)
     th = np.where(st, chi2_stereo, chi2_mono)
     delta = np.sqrt(th)
-    ou, ov, our = uv[:, 0], uv[:, 1], np.where(st, ur, 0.0)
+    obs = np.stack([uv[:, 0], uv[:, 1], np.where(st, ur, 0.0)])  # (3, n) rows u, v, uR
     fx, fy, cx, cy, bf = K.fx, K.fy, K.cx, K.cy, K.bf
     inlier = np.ones(n, bool)
-    zeros = np.zeros(n)
+    Xw = np.ascontiguousarray(Xw, dtype=np.float64)
+    J = np.zeros((3, n, 6))  # d(u, v, uR)/d(dt, dw), filled in place (no per-iteration allocations)
+    J2 = J.reshape(-1, 6)  # the same memory as (3n, 6) rows
+    e = np.empty((3, n))
 
     def proj(R, t):
-        Xc = Xw @ R.T + t
-        z = Xc[:, 2]
+        """Camera points (3, n), inverse depth (n,); writes the residuals obs - proj into e."""
+        Xc = R @ Xw.T + t[:, None]
+        z = Xc[2]
         iz = 1.0 / np.where(np.abs(z) > 1e-9, z, 1e-9)
-        u = fx * Xc[:, 0] * iz + cx
-        v = fy * Xc[:, 1] * iz + cy
-        e = np.stack([ou - u, ov - v, (our - (u - bf * iz)) * stf], 1)
-        return e, Xc, iz
+        u = fx * Xc[0] * iz + cx
+        np.subtract(obs[0], u, out=e[0])
+        np.subtract(obs[1], fy * Xc[1] * iz + cy, out=e[1])
+        np.multiply(obs[2] - (u - bf * iz), stf, out=e[2])
+        return Xc, iz
 
     for rnd in range(rounds):
         robust = rnd < 2
         for _ in range(iters):
-            e, Xc, iz = proj(R, t)
-            ok = inlier & (Xc[:, 2] > 1e-6)
-            if ok.sum() < 3:
+            Xc, iz = proj(R, t)
+            ok = inlier & (Xc[2] > 1e-6)
+            if np.count_nonzero(ok) < 3:
                 break
             w = np.where(ok, inv_sigma2, 0.0)
             if robust:
-                s = np.sqrt(np.maximum((e * e).sum(1) * inv_sigma2, 1e-18))
+                s = np.sqrt(np.maximum(np.einsum("ij,ij->j", e, e) * inv_sigma2, 1e-18))
                 w = np.where(s > delta, w * delta / s, w)
-            x, y = Xc[:, 0], Xc[:, 1]
-            xz, yz = x * iz, y * iz
-            # rows of d(u, v, uR)/d(dt, dw) for the left perturbation Xc' = Exp(dw) Xc + dt
-            a = fx * iz
-            Ju = np.stack([a, zeros, -a * xz, -fx * xz * yz, fx * (1 + xz * xz), -fx * yz], 1)
-            b_ = fy * iz
-            Jv = np.stack([zeros, b_, -b_ * yz, -fy * (1 + yz * yz), fy * xz * yz, fy * xz], 1)
+            xz, yz = Xc[0] * iz, Xc[1] * iz
+            # left perturbation Xc' = Exp(dw) Xc + dt
+            a, b_ = fx * iz, fy * iz
+            Ju, Jv, Jr = J[0], J[1], J[2]
+            Ju[:, 0] = a
+            Ju[:, 2] = -a * xz
+            Ju[:, 3] = -fx * xz * yz
+            Ju[:, 4] = fx * (1 + xz * xz)
+            Ju[:, 5] = -fx * yz
+            Jv[:, 1] = b_
+            Jv[:, 2] = -b_ * yz
+            Jv[:, 3] = -fy * (1 + yz * yz)
+            Jv[:, 4] = fy * xz * yz
+            Jv[:, 5] = fy * xz
             # uR = u - bf/z: d(-bf/z)/dXc = (0, 0, bf/z^2)
             c = bf * iz * iz
-            Jr = Ju + np.stack([zeros, zeros, c, c * y, -c * x, zeros], 1)
-            wr = w * stf
-            Juw, Jvw, Jrw = Ju * w[:, None], Jv * w[:, None], Jr * wr[:, None]
-            H = Juw.T @ Ju + Jvw.T @ Jv + Jrw.T @ Jr
-            g = Juw.T @ e[:, 0] + Jvw.T @ e[:, 1] + Jrw.T @ e[:, 2]
+            Jr[:, 0] = Ju[:, 0]
+            Jr[:, 1] = 0.0
+            Jr[:, 2] = Ju[:, 2] + c
+            Jr[:, 3] = Ju[:, 3] + c * Xc[1]
+            Jr[:, 4] = Ju[:, 4] - c * Xc[0]
+            Jr[:, 5] = Ju[:, 5]
+            W = np.stack([w, w, w * stf])  # (3, n)
+            Jw = (J * W[:, :, None]).reshape(-1, 6)
+            H = Jw.T @ J2
+            g = Jw.T @ e.reshape(-1)
             H[np.diag_indices(6)] += 1e-9 + 1e-6 * np.diag(H)
             try:
                 dx = np.linalg.solve(H, g)
@@ -134,10 +151,10 @@ def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarr
             t = dR @ t + dx[:3]
             if np.abs(dx).max() < 1e-6:
                 break
-        e, Xc, _ = proj(R, t)
-        c2 = (e * e).sum(1) * inv_sigma2
-        inlier = (c2 <= th) & (Xc[:, 2] > 0)
-        if inlier.sum() < 10:
+        Xc, _ = proj(R, t)
+        c2 = np.einsum("ij,ij->j", e, e) * inv_sigma2
+        inlier = (c2 <= th) & (Xc[2] > 0)
+        if np.count_nonzero(inlier) < 10:
             break
     T = np.eye(4)
     T[:3, :3] = R
