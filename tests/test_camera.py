@@ -143,6 +143,55 @@ def test_register_depth_from_a_narrower_depth_camera(tmp_path):
     assert half.depth_K[0] == pytest.approx(292.5) and half.depth_K[2] == pytest.approx(159.75)
 
 
+def _box_scene_depth(fx, cx, cy, t, w=640, h=480):
+    """Exact depth seen by a camera (fx = fy, centre cx, cy) placed at -t in the depth camera's frame
+    (X = X_depth + t): a wall at z = 2 m and a 0.4 m box face at z = 1 m centred on the depth camera's axis."""
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    out = np.full((h, w), 2.0)
+    for z in (1.0,):  # the box face occludes the wall
+        xd = (u - cx) / fx * z - t[0]
+        yd = (v - cy) / fx * z - t[1]
+        out[(np.abs(xd) <= 0.2) & (np.abs(yd) <= 0.2)] = z
+    return out
+
+
+def test_register_depth_with_a_baseline_moves_depth_edges_to_the_colour_view():
+    """Kinect-like rig: depth camera fx 585, colour camera fx 525 2.5 cm beside it. The splatting
+    registration reproduces the depth the colour camera sees (box edges shifted by fx*b/z); the
+    same-centre lookup misplaces a band along the box's vertical edges."""
+    t = (-0.025, 0.0, 0.0)
+    depth = _box_scene_depth(585.0, 320.0, 240.0, (0.0, 0.0, 0.0)).astype(np.float32)
+    truth = _box_scene_depth(525.0, 320.0, 240.0, t)
+    cam = Camera(525.0, 525.0, 320.0, 240.0, 640, 480, depth_K=(585.0, 585.0, 320.0, 240.0), depth_t=t)
+    reg = cam.register_depth(depth)
+    inner = np.zeros_like(truth, bool)
+    inner[40:440, 60:580] = True  # inside the depth camera's view
+    right = np.abs(reg - truth) < 1e-5
+    hole = reg == 0  # wall the depth camera cannot see behind the box: no depth rather than a wrong one
+    assert (right | hole)[inner].mean() > 0.998  # up to a pixel column of rounding along the box edges
+    assert hole[inner].sum() < 1.2 * 525 * 0.025 * (1 / 1.0 - 1 / 2.0) * 211  # the disoccluded band only
+    near = inner & (truth == 1.0)
+    assert right[near].mean() > 0.995  # the box face itself, not just the wall
+    same_centre = Camera(525.0, 525.0, 320.0, 240.0, 640, 480, depth_K=(585.0, 585.0, 320.0, 240.0))
+    wrong = np.abs(same_centre.register_depth(depth) - truth) >= 1e-5
+    assert wrong[inner].sum() > 2000  # ~ (13 + 6.6 px) x 210 rows misplaced
+    assert cam.flipped().depth_t == (0.025, 0.0, 0.0)
+
+
+def test_depth_baseline_calibration_round_trip(tmp_path):
+    from pseudo_rgbd.camera.calib import load_calibration, write_plain_yaml
+    from pseudo_rgbd.errors import CalibrationError
+
+    cam = Camera(525.0, 525.0, 320.0, 240.0, 640, 480, depth_K=(585.0, 585.0, 320.0, 240.0),
+                 depth_t=(-0.025, 0.0, 0.001))
+    write_plain_yaml(cam, tmp_path / "c.yaml")
+    assert load_calibration(tmp_path / "c.yaml").depth_t == cam.depth_t
+    p = tmp_path / "bad.yaml"
+    p.write_text("fx: 525\nfy: 525\ncx: 320\ncy: 240\nwidth: 640\nheight: 480\ndepth_tx: -0.025\n")
+    with pytest.raises(CalibrationError, match="depth_fx"):
+        load_calibration(p)
+
+
 def test_partial_depth_intrinsics_is_a_clear_error(tmp_path):
     from pseudo_rgbd.camera.calib import load_calibration
     from pseudo_rgbd.errors import CalibrationError

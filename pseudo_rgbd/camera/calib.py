@@ -7,7 +7,8 @@ Formats read:
   ``RGBD.DepthMapFactor``; only ``Camera.type: PinHole``/``Rectified``);
 - plain YAML: ``fx, fy, cx, cy, width, height``, optional ``distortion: [k1, k2, p1, p2, k3]``,
   ``fps``, ``bf``, ``depth_map_factor`` (what ``write_plain_yaml`` writes), and ``depth_fx, depth_fy,
-  depth_cx, depth_cy`` when the depth maps come from another (unregistered) camera (Camera.depth_K);
+  depth_cx, depth_cy`` when the depth maps come from another (unregistered) camera (Camera.depth_K), with
+  ``depth_tx, depth_ty, depth_tz`` (metres) placing it (Camera.depth_t);
 - KITTI odometry ``calib.txt`` (``P0: ...`` 3x4 projection matrices; P0 for image_0, P2 for image_2);
 - a 3x3 K matrix as text (7-Scenes ``camera-intrinsics.txt``, sc_depth_pl ``cam.txt``).
 
@@ -103,6 +104,8 @@ def write_plain_yaml(camera: Camera, path: str | Path) -> None:
         d["depth_map_factor"] = float(camera.depth_map_factor)
     if camera.depth_K is not None:
         d.update({k: float(x) for k, x in zip(("depth_fx", "depth_fy", "depth_cx", "depth_cy"), camera.depth_K)})
+    if camera.depth_t is not None:
+        d.update({k: float(x) for k, x in zip(("depth_tx", "depth_ty", "depth_tz"), camera.depth_t)})
     header = (
         "# pseudo-rgbd camera calibration (pinhole, pixels; centre of the top-left pixel = (0, 0)).\n"
         "# distortion: OpenCV order [k1, k2, p1, p2, k3].\n"
@@ -257,8 +260,13 @@ def _from_plain(path: Path, f: dict, image_size: ImageSize | None) -> Camera:
     if any(x is not None for x in dk) and not all(x is not None for x in dk):
         missing = [k for k, x in zip(("depth_fx", "depth_fy", "depth_cx", "depth_cy"), dk) if x is None][0]
         raise CalibrationError(path, missing, "a number (depth_fx, depth_fy, depth_cx, depth_cy go together)")
+    dt = [_number(path, f, k, required=False) for k in ("depth_tx", "depth_ty", "depth_tz")]
+    if any(x is not None for x in dt) and dk[0] is None:
+        raise CalibrationError(path, "depth_fx", "the depth camera's depth_fx, depth_fy, depth_cx, depth_cy "
+                               "(depth_tx/ty/tz place that camera)")
     cam = Camera(fx, fy, cx, cy, width, height, dist=dist, fps=fps, bf=bf, depth_map_factor=dmf,
-                 depth_K=tuple(dk) if dk[0] is not None else None)
+                 depth_K=tuple(dk) if dk[0] is not None else None,
+                 depth_t=tuple(0.0 if x is None else x for x in dt) if any(x is not None for x in dt) else None)
     return _check_principal_point(path, cam, ("cx", "cy"))
 
 

@@ -18,6 +18,8 @@ class Camera:
     as in ORB-SLAM2 settings, or None. depth_map_factor: depth PNG units per metre, or None.
     depth_K: (fx, fy, cx, cy) of the depth camera when the depth maps are NOT registered to this (colour)
     camera, at this image size, or None; readers resample such depth into this camera (register_depth).
+    depth_t: (tx, ty, tz) metres, depth-camera points into this camera's frame, X = X_depth + depth_t (the
+    rotation between the two is neglected); None or zeros = the same optical centre.
     """
 
     fx: float
@@ -31,6 +33,7 @@ class Camera:
     bf: float | None = None
     depth_map_factor: float | None = None
     depth_K: tuple | None = None
+    depth_t: tuple | None = None
 
     @property
     def K(self) -> np.ndarray:
@@ -76,10 +79,14 @@ class Camera:
         )
 
     def register_depth(self, depth: np.ndarray) -> np.ndarray:
-        """Depth map (H,W) of the depth camera (depth_K) resampled into this camera (nearest; same centre,
-        i.e. the baseline between the two is neglected); unchanged when depth_K is None. 0 = no depth."""
+        """Depth map (H,W) in metres of the depth camera (depth_K) resampled into this camera; unchanged
+        when depth_K is None; 0 = no depth. With a depth_t baseline every depth pixel is moved into this
+        camera and splatted to its nearest pixel, the nearest surface winning (occluded and disoccluded
+        pixels get the right depth or none); without one, an inverse nearest lookup (same centre)."""
         if self.depth_K is None:
             return depth
+        if self.depth_t is not None and any(x != 0.0 for x in self.depth_t):
+            return self._splat_depth(depth)
         import cv2
 
         dfx, dfy, dcx, dcy = self.depth_K
@@ -90,6 +97,29 @@ class Camera:
         return cv2.remap(depth, np.ascontiguousarray(mu), np.ascontiguousarray(mv), cv2.INTER_NEAREST,
                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
+    def _splat_depth(self, depth: np.ndarray) -> np.ndarray:
+        dfx, dfy, dcx, dcy = self.depth_K
+        tx, ty, tz = self.depth_t
+        h, w = depth.shape
+        v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
+        z = depth[v, u].astype(np.float64)
+        x = (u - dcx) / dfx * z + tx
+        y = (v - dcy) / dfy * z + ty
+        z = z + tz
+        front = z > 1e-6
+        x, y, z = x[front], y[front], z[front]
+        uc = np.rint(self.fx * x / z + self.cx).astype(np.int64)
+        vc = np.rint(self.fy * y / z + self.cy).astype(np.int64)
+        ok = (uc >= 0) & (uc < self.width) & (vc >= 0) & (vc < self.height)
+        uc, vc, z = uc[ok], vc[ok], z[ok]
+        # far first, so the nearest depth of a pixel is written last; the order by millimetre (uint16: numpy's
+        # radix sort, 10x faster than sorting floats) is exact to 1 mm; depths beyond 65 m tie
+        key = (65535 - np.minimum(np.rint(z * 1000.0), 65535)).astype(np.uint16)
+        order = np.argsort(key, kind="stable")
+        out = np.zeros((self.height, self.width), dtype=depth.dtype)
+        out[vc[order], uc[order]] = z[order]
+        return out
+
     def cropped(self, x0: int, y0: int, width: int, height: int) -> "Camera":
         """The same camera for the crop [x0, x0+width) x [y0, y0+height)."""
         if x0 < 0 or y0 < 0 or x0 + width > self.width or y0 + height > self.height:
@@ -98,7 +128,8 @@ class Camera:
 
     def flipped(self) -> "Camera":
         """The same camera for the horizontally mirrored image."""
-        return replace(self, cx=self.width - 1 - self.cx)
+        t = None if self.depth_t is None else (-self.depth_t[0], self.depth_t[1], self.depth_t[2])
+        return replace(self, cx=self.width - 1 - self.cx, depth_t=t)
 
     def undistorted(self) -> "Camera":
         """The pinhole camera of the undistorted image (same K, no distortion)."""
