@@ -19,7 +19,9 @@ for name in "${names[@]}"; do
     # of the same budget as V1's stage 2 (85 minutes, at most its 3327 iterations): equal CPU for all three
     [ -f runs/7scenes-stage1/weights.pt ] || { echo "[$name] needs runs/7scenes-stage1: run the 7scenes step first" >&2; exit 1; }
     extra=()
-    [ "$name" = 7scenes-v3 ] && extra=(v3.teacher="${TEACHER:-standin}")
+    # V3's stage 2 at lr 1e-4 (the thesis' rate): at V1's 3e-4 its validation AbsRel rose from 0.161 to 0.213
+    # between iterations 1750 and 2000 (session 5); at 1e-4 it ended at 0.179 on the held-out frames (session 6)
+    [ "$name" = 7scenes-v3 ] && extra=(v3.teacher="${TEACHER:-standin}" optim.lr=1.0e-4)
     echo "[$name] stage 2 from runs/7scenes-stage1 -> models/$name ($(date -u +%H:%M:%S))"
     $PY -m pseudo_rgbd train --config "configs/train/$name.yaml" train.init=runs/7scenes-stage1 \
       train.out_dir="runs/$name-cont" train.max_minutes=85 train.max_iterations=3327 "${extra[@]}" \

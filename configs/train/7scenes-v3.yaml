@@ -3,9 +3,10 @@
 # with loss.smooth 0, auto-mask and per-pixel minimum (below). Keys not listed take configs/train/default.yaml.
 # Shipped models/7scenes-v3: two stages of the same budget as models/7scenes (tools/train_shipped_models.sh
 # 7scenes 7scenes-v3): V1's stage 1 (configs/train/7scenes.yaml, 70 minutes, kept as runs/7scenes-stage1), then
-# this config with `train.init=runs/7scenes-stage1 train.max_minutes=85 train.max_iterations=3327` (V1's
-# stage 2 budget). Without train.init it trains V3 from scratch. The committed model's stage 2 was stopped
-# after 2003 iterations (58 minutes; session 5), short of that budget: see its model.json and metrics.jsonl.
+# this config with `train.init=runs/7scenes-stage1 train.max_minutes=85 train.max_iterations=3327 optim.lr=1.0e-4`
+# (V1's stage 2 budget; lr 1e-4, the thesis' rate: at 3e-4 the stage-2 validation AbsRel rose from 0.161 to 0.213
+# after 1750 iterations). Without train.init it trains V3 from scratch at the lr below. The committed model's
+# stage 2 used the full 85 minutes and reached 2853 iterations (session 6): see its model.json and metrics.jsonl.
 # The teacher is YOURS to supply (pseudo-rgbd ships none):
 #   pseudo-rgbd train --config configs/train/7scenes-v3.yaml --teacher path/to/depth_model.onnx
 # (MiDaS/DPT/LeReS-like, input NCHW RGB in [0,1]; v3.teacher_output=depth for LeReS-style depth outputs) or

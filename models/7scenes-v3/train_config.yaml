@@ -1,4 +1,4 @@
-# training config of this model (2003 iterations)
+# training config of this model (2853 iterations)
 data:  # Where the training snippets come from and how frames are prepared.
   kind: sequence  # sequence (any open_sequence input) | sc_depth_pl (training/<scene>/*.jpg) | synthetic | rectified (pseudo-rgbd rectify output)
   path: $DATA/7scenes-redkitchen  # video file, image folder, 7-Scenes/TUM/KITTI folder or sc_depth_pl root; leading $DATA = shared data
@@ -42,14 +42,14 @@ loss:  # SC-Depth V1 loss (thesis eq. 3.1) weights and switches.
   l1_weight: 0.15  # lambda of thesis eq. 3.2 (L1 share of the photometric loss)
   smooth_on: disparity  # smoothness on mean-normalised "disparity" or on "depth" (sc_depth_pl code)
 optim:  # Adam optimiser.
-  lr: 0.0003  # learning rate (thesis: 1e-4)
+  lr: 0.0001  # learning rate (thesis: 1e-4)
   beta1: 0.9  # Adam beta1
   beta2: 0.999  # Adam beta2
   weight_decay: 0.0  # L2 weight decay
   batch_size: 4  # snippets per iteration per process
   grad_clip: 0.0  # clip the global gradient norm to this (0 = off)
 train:  # Loop length, budgets, logging, checkpointing, reproducibility.
-  out_dir: runs/7scenes-v3-s2  # checkpoints, metrics.jsonl, previews/ go here
+  out_dir: runs/7scenes-v3-lr1e4  # checkpoints, metrics.jsonl, previews/ go here
   init: runs/7scenes-stage1  # start from these weights: a training checkpoint or a model folder with weights.pt
   max_iterations: 3327  # stop after this many optimiser iterations
   max_minutes: 85.0  # stop gracefully after this much training wall time, summed over resumes (0 = off)
