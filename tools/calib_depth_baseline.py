@@ -47,7 +47,6 @@ def load_frames(sequence: str, calib: str, frames: str):
     bypassed by opening the sequence with a camera without depth_K."""
     import cv2
 
-    from pseudo_rgbd.camera.calib import load_calibration
     from pseudo_rgbd.io.sequences import open_sequence
 
     seq = open_sequence(sequence, frames, calib=calib)
@@ -63,7 +62,7 @@ def load_frames(sequence: str, calib: str, frames: str):
         out.append((np.hypot(cv2.Sobel(g, cv2.CV_32F, 1, 0), cv2.Sobel(g, cv2.CV_32F, 0, 1)), fd.depth))
     if not out:
         sys.exit(f"{sequence}: no frame with depth in {frames}")
-    return load_calibration(calib, image_size=cam.size), out
+    return cam, out
 
 
 def main() -> int:

@@ -100,7 +100,6 @@ class Camera:
     def _splat_depth(self, depth: np.ndarray) -> np.ndarray:
         dfx, dfy, dcx, dcy = self.depth_K
         tx, ty, tz = self.depth_t
-        h, w = depth.shape
         v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
         z = depth[v, u].astype(np.float64)
         x = (u - dcx) / dfx * z + tx
