@@ -235,6 +235,9 @@ def run_case(c: dict, out: Path, force: bool) -> dict:
         rc = sh(cmd, out / f"{c['name']}.log")
         if rc != 0:
             return {"name": c["name"], "error": f"run failed rc={rc} (see {out / (c['name'] + '.log')})"}
+    else:  # an earlier run's outputs (possibly of older code): say so, never pass them off as new
+        when = time.strftime("%Y-%m-%d %H:%M", time.localtime((od / "run.json").stat().st_mtime))
+        print(f"[{c['name']}] reusing {od / 'run.json'} written {when} (--force reruns it)", flush=True)
     run = json.loads((od / "run.json").read_text())
     r = {"name": c["name"], "group": c["group"], "frames": run["frames"], "lost": len(run["lost_frames"]),
          "loops": run["loops"], "relocalizations": run["relocalizations"], "segments": run["stats"].get("segments"),
