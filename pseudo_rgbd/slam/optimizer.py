@@ -131,8 +131,7 @@ def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarr
             Jv[:, 5] = fy * xz
             # uR = u - bf/z: d(-bf/z)/dXc = (0, 0, bf/z^2)
             c = bf * iz * iz
-            Jr[:, 0] = Ju[:, 0]
-            Jr[:, 1] = 0.0
+            Jr[:, 0] = Ju[:, 0]  # Ju[:, 1], Jv[:, 0], Jr[:, 1] stay 0 from the allocation
             Jr[:, 2] = Ju[:, 2] + c
             Jr[:, 3] = Ju[:, 3] + c * Xc[1]
             Jr[:, 4] = Ju[:, 4] - c * Xc[0]
