@@ -51,6 +51,6 @@ reloc_pnp_iterations: 300   # PnP RANSAC iterations (ORB-SLAM2: 300)
 reloc_pnp_reproj_px: 4.0    # PnP RANSAC inlier threshold (px)
 reloc_inlier_px: 3.0        # inlier threshold of the refined pose (px)
 reloc_min_inliers: 50       # inliers (distinct keypoint positions) to accept the pose (ORB-SLAM2: 50)
-reloc_max_frames: 10        # lost frames tried by relocalisation before a new map segment starts (ORB-SLAM2: never)
+reloc_max_frames: 10        # lost frames with keypoints (segment_min_points) tried by relocalisation before a new map segment starts (ORB-SLAM2: never)
 segment_min_points: 100     # ... and only on a frame with this many keypoints with depth (a black or blank frame
                             # stays lost; ORB-SLAM2's RGB-D initialisation asks 500 keypoints)

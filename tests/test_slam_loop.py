@@ -2,7 +2,9 @@
 
 Five black frames mid-lap (loop detection off: relocalisation must still work) lose tracking; the
 tracker must relocalise against the map (no new segment) and track every frame after the blackout.
-A blackout longer than loop.reloc_max_frames must not start a map segment on a black frame either.
+A blackout longer than loop.reloc_max_frames must not start a map segment on a black frame either,
+and black frames are no relocalisation attempts: after a long blackout the tracker still tries
+reloc_max_frames frames with keypoints before it gives up on the old map.
 (A loop-closing test on one lap of the room is not here: the run currently closes no loop there —
 see the issue note.)
 """
@@ -16,7 +18,10 @@ synth = pytest.importorskip("pseudo_rgbd.synth")
 
 from pseudo_rgbd.slam.config import SlamConfig, default_config_path  # noqa: E402
 from pseudo_rgbd.slam.depth_source import SensorDepth  # noqa: E402
+from pseudo_rgbd.slam.optimizer import Intrinsics  # noqa: E402
 from pseudo_rgbd.slam.system import System  # noqa: E402
+from pseudo_rgbd.slam.tracking import Tracker  # noqa: E402
+from types import SimpleNamespace  # noqa: E402
 
 BLACK = (60, 65)  # positions of the black frames in the run
 LONG_BLACK = (60, 75)  # 15 black frames: more than reloc_max_frames (10) + 1
@@ -33,10 +38,31 @@ def runs():
 
     cfg = SlamConfig.from_yaml(default_config_path("tum")).replace(local_mapping_thread=False)
     out = {}
-    for name, loop, fr in (("blackout", False, black(*BLACK)[:80]), ("long", False, black(*LONG_BLACK)[:90])):
+    for name, loop, fr, n_fail in (("blackout", False, black(*BLACK)[:80], 0),
+                                   ("long", False, black(*LONG_BLACK)[:90], 0),
+                                   ("long_failing", False, black(*LONG_BLACK)[:90], FAILED_TRIES)):
         s = System(seq.camera, cfg, SensorDepth(cfg.depth_scale), loop_closing=loop)
+        if n_fail:
+            s.tracker.relocalizer = FailingFirst(s.tracker.relocalizer, n_fail)
         out[name] = s.run(fr, progress=False, prefetch=0)
     return out, gt
+
+
+FAILED_TRIES = 3  # relocalisation attempts after the long blackout that are made to fail
+
+
+class FailingFirst:
+    """A relocaliser whose first n calls on frames with keypoints fail (a hard place to relocalise)."""
+
+    def __init__(self, inner, n):
+        self.inner, self.n, self.calls = inner, n, 0
+
+    def relocalize(self, desc, *args, **kw):
+        if len(desc):
+            self.calls += 1
+            if self.calls <= self.n:
+                return None
+        return self.inner.relocalize(desc, *args, **kw)
 
 
 def test_blackout_recovered_by_relocalisation(runs):
@@ -60,3 +86,39 @@ def test_a_long_blackout_starts_no_segment_on_black_frames(runs):
     assert {pos[i] for i in r.lost_frames} == set(range(*LONG_BLACK))
     assert r.stats["relocalized_frames"] == [int(r.indices[LONG_BLACK[1]])]  # back by relocalisation
     assert r.tracked[LONG_BLACK[1]:].all()
+
+
+def test_black_frames_are_no_relocalisation_attempts(runs):
+    """15 black frames (> reloc_max_frames) then FAILED_TRIES failed attempts: still relocalised into the
+    old map (no new segment), FAILED_TRIES frames after the blackout."""
+    res, _ = runs
+    r = res["long_failing"]
+    assert r.stats["segment_starts"] == []
+    assert r.stats["segments"] == 1
+    pos = {int(i): k for k, i in enumerate(r.indices)}
+    stop = LONG_BLACK[1] + FAILED_TRIES
+    assert {pos[i] for i in r.lost_frames} == set(range(LONG_BLACK[0], stop))
+    assert r.stats["relocalized_frames"] == [int(r.indices[stop])]
+    assert r.tracked[stop:].all()
+
+
+def test_relocalisation_refinement_ignores_disagreeing_depth():
+    """The relocalisation pose refinement uses the 2D reprojection only: keypoints whose depth disagrees
+    with the map by 40% (pseudo-depth seen from another viewpoint) stay inliers and the pose is exact."""
+    rng = np.random.default_rng(0)
+    K = Intrinsics(500.0, 500.0, 320.0, 240.0, bf=40.0)
+    n = 60
+    Xc = np.c_[rng.uniform(-1.5, 1.5, n), rng.uniform(-1, 1, n), rng.uniform(2, 5, n)]
+    T_cw = np.eye(4)
+    T_cw[:3, 3] = [0.1, -0.05, 0.2]
+    Xw = (Xc - T_cw[:3, 3]) @ T_cw[:3, :3]  # Xc = R Xw + t with R = I
+    uv = np.c_[K.fx * Xc[:, 0] / Xc[:, 2] + K.cx, K.fy * Xc[:, 1] / Xc[:, 2] + K.cy]
+    ur = uv[:, 0] - K.bf / (1.4 * Xc[:, 2])  # the frame's own depth: 40% too far
+    cfg = SlamConfig.from_yaml(default_config_path("tum"))
+    tr = SimpleNamespace(cfg=cfg, K=K, inv_sigma2=np.ones(8))
+    f = SimpleNamespace(uv=uv, ur=ur, octave=np.zeros(n, int))
+    T0 = T_cw.copy()
+    T0[:3, 3] += [0.03, 0.02, -0.04]  # PnP-like start
+    T, inl = Tracker._refine(tr, f)(T0, Xw, np.arange(n))
+    assert inl.all()
+    np.testing.assert_allclose(T, T_cw, atol=1e-6)

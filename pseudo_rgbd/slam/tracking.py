@@ -55,7 +55,7 @@ class Tracker:
         self.reloc_max_frames = reloc_max_frames
         self.segment_min_points = segment_min_points  # keypoints with depth a new segment needs (else stay lost)
         self.lost = False  # tracking failed; only relocalisation is tried until it succeeds or times out
-        self.n_lost = 0  # consecutive lost frames
+        self.n_lost = 0  # failed relocalisation attempts since the loss (frames with keypoints with depth)
         self.n_relocalized = 0  # successful relocalisations (pose + local map tracked)
         self.local_kfs: list[KeyFrame] = []
         self.n_frames_lost_since_kf = 0
@@ -78,11 +78,16 @@ class Tracker:
         return r.T_cw, r.inlier
 
     def _refine(self, f: Frame):
-        """Robust pose refinement for relocalisation: motion-only BA on (T_cw, Xw, keypoint indices)."""
+        """Robust pose refinement for relocalisation: motion-only BA on (T_cw, Xw, keypoint indices), on
+        the 2D reprojection only. The frame's predicted depth may disagree with map points made from
+        other viewpoints by more than the stereo chi^2 gate allows (measured on 7-Scenes after a
+        30-frame freeze: 2-7 of ~23 PnP inliers survived with the depth term, all without it); the
+        depth term comes back in the local-map tracking that follows."""
         cfg = self.cfg
 
         def refine(T_cw: np.ndarray, Xw: np.ndarray, kp: np.ndarray):
-            r = optimize_pose(self.K, T_cw, Xw, f.uv[kp], f.ur[kp], self.inv_sigma2[f.octave[kp]], cfg.chi2_mono,
+            mono = np.full(len(kp), np.nan)  # NaN uR = monocular observation
+            r = optimize_pose(self.K, T_cw, Xw, f.uv[kp], mono, self.inv_sigma2[f.octave[kp]], cfg.chi2_mono,
                               cfg.chi2_stereo, cfg.pose_opt_rounds, cfg.pose_opt_iters)
             return r.T_cw, r.inlier
 
@@ -186,9 +191,10 @@ class Tracker:
             self.segment = ref.segment
 
     def _track_lost(self, f: Frame, T_wc_pred: np.ndarray) -> TrackResult:
-        """A frame while tracking is lost: relocalisation only; after reloc_max_frames failed frames
-        a new map segment (fresh id) starts at the predicted pose so the run goes on, on the first frame
-        with segment_min_points keypoints with depth (a black frame starts none)."""
+        """A frame while tracking is lost: relocalisation only. Frames with segment_min_points keypoints
+        with depth count as attempts (a black frame neither counts nor starts a segment); after
+        reloc_max_frames failed attempts a new map segment (fresh id) starts at the predicted pose so the
+        run goes on."""
         n_inl = self._relocalize(f)
         if n_inl > 0:
             self.n_relocalized += 1
@@ -198,10 +204,10 @@ class Tracker:
             self._adopt_segment()
             self.last = f
             return TrackResult(True, n_inl, 0, None, False, relocalized=True)
-        self.n_lost += 1
         f.tracked = False
-        if ((self.relocalizer is None or self.n_lost > self.reloc_max_frames)
-                and np.count_nonzero(f.depth_kp > 0) >= self.segment_min_points):
+        usable = np.count_nonzero(f.depth_kp > 0) >= self.segment_min_points
+        self.n_lost += int(usable)  # a black or blank frame is no relocalisation attempt
+        if usable and (self.relocalizer is None or self.n_lost > self.reloc_max_frames):
             self._max_segment = max([self._max_segment, self.segment]
                                     + [k.segment for k in list(self.map.keyframes.values())])
             self.segment = self._max_segment + 1

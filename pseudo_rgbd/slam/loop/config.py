@@ -68,7 +68,7 @@ class LoopConfig:
     reloc_pnp_reproj_px: float = _L.pnp_reproj_px
     reloc_inlier_px: float = _L.inlier_px
     reloc_min_inliers: int = _L.min_inliers
-    reloc_max_frames: int = 10  # lost frames tried by relocalisation before tracking starts a new map segment
+    reloc_max_frames: int = 10  # lost frames with keypoints tried by relocalisation before a new map segment starts
     segment_min_points: int = 100  # a new map segment starts only on a frame with this many keypoints with depth
 
     # ------------------------------------------------------------------------------ module params
