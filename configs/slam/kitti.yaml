@@ -8,8 +8,10 @@ init_from_gt: false        # start at the first ground-truth pose instead of the
 # bf: virtual stereo baseline x fx (ORB-SLAM2 "Camera.bf"). Every observation with close depth d gets the
 # extra residual uR = u - bf/d, i.e. an inverse-depth error scaled by bf: a larger bf trusts the (predicted)
 # depth more against the 2D reprojection; a smaller bf makes tracking closer to monocular.
-bf: 387.57                 # KITTI stereo rig: 0.54 m x 718.856 px (ORB-SLAM2 KITTI00-02.yaml)
-sensor_bf: 0.0           # bf with --depth sensor (0 = use bf)
+bf: 40.0                   # network depth (model units; models/kitti and models/7scenes both predict a median
+                           # ~0.4 there): the trust of configs/slam/tum.yaml. The metric rig value below made
+                           # a predicted depth error of a few % cost tens of px: 59/160 frames lost (see issue 4)
+sensor_bf: 387.57          # bf with --depth sensor: the KITTI stereo rig, 0.54 m x 718.856 px (ORB-SLAM2 KITTI00-02.yaml)
 th_depth: 35.0             # close/far split: depth > th_depth*bf/fx (~19 m on KITTI) is far
 min_depth: 0.1             # depths below this are invalid
 depth_edge_radius: 0       # keypoint depth invalid when its (2r+1)^2 window spans a depth edge (0 = off)

@@ -342,7 +342,7 @@ class LocalMapping:
         self.n_ba += 1
         m = self.map
         pts = m.points
-        with m.lock:
+        with m.update_lock, m.lock:
             if self.closer is not None and self.closer.epoch != epoch:
                 return False  # a loop was corrected meanwhile: this BA would undo it
             for r, k in enumerate(order):

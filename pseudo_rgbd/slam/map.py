@@ -1,4 +1,5 @@
-"""The map: keyframes, map points and the covisibility graph, guarded by one re-entrant lock."""
+"""The map: keyframes, map points and the covisibility graph, guarded by a re-entrant lock (plus the
+update lock that makes tracking a frame and bulk corrections mutually exclusive)."""
 
 from __future__ import annotations
 
@@ -18,6 +19,10 @@ class Map:
 
     def __init__(self):
         self.lock = threading.RLock()
+        # Held for a step that must see one consistent map: tracking one frame, and every bulk move of
+        # poses and points (BA write-back, loop correction), so a frame is never tracked half before and
+        # half after a correction. Take it before ``lock``, never while holding ``lock``.
+        self.update_lock = threading.RLock()
         self.keyframes: dict[int, KeyFrame] = {}
         self.points = MapPoints()
         self._next_kf = 0

@@ -222,24 +222,26 @@ class System:
         t = time.perf_counter()
         tr = self.tracker
         last = tr.last
-        if last is not None:
-            # the last frame's pose follows local BA through its reference keyframe (ORB-SLAM2 UpdateLastFrame)
-            rec = self.records[-1]
-            with self.map.lock:
-                last.T_wc = self.map.kf_pose(rec.ref_kf) @ rec.T_ref_c
-            T_rel = prep.T_rel if prep.T_rel is not None else self.motion.relative(None, None)
-            T_pred = rigid(last.T_wc @ T_rel)
-        else:
-            T_pred = fd.pose_gt.copy() if (fd.pose_gt is not None and cfg.init_from_gt) else np.eye(4)
         f = Frame(self._n, fd.index, fd.timestamp, self.cam, prep.feats, prep.depth, self.bf, self.th_depth_m,
                   cfg.min_depth, prep.image, kp_depth_map=prep.depth_kp)
-        res = tr.track(f, T_pred)
+        # the whole frame sees one map: BA write-backs and loop corrections wait (ORB-SLAM2 mMutexMapUpdate)
+        with self.map.update_lock:
+            if last is not None:
+                # the last frame's pose follows BA and loops through its reference keyframe (ORB-SLAM2 UpdateLastFrame)
+                rec = self.records[-1]
+                with self.map.lock:
+                    last.T_wc = self.map.kf_pose(rec.ref_kf) @ rec.T_ref_c
+                T_rel = prep.T_rel if prep.T_rel is not None else self.motion.relative(None, None)
+                T_pred = rigid(last.T_wc @ T_rel)
+            else:
+                T_pred = fd.pose_gt.copy() if (fd.pose_gt is not None and cfg.init_from_gt) else np.eye(4)
+            res = tr.track(f, T_pred)
+            ref = tr.ref_kf
+            T_ref_c = rigid(inv_T(ref.T_wc) @ f.T_wc)
         if not res.tracked or last is None or not last.tracked:
             self.motion.reset()  # lost / just relocalised: no velocity to trust (ORB-SLAM2 clears it)
         else:
             self.motion.update(last.T_wc, f.T_wc)
-        ref = tr.ref_kf
-        T_ref_c = rigid(inv_T(ref.T_wc) @ f.T_wc)
         event = "reloc" if res.relocalized else ("new_segment" if res.reinitialised else "")
         rec = FrameRecord(fd.index, fd.timestamp, ref.id, T_ref_c, res.tracked, res.n_inliers, event)
         self.records.append(rec)

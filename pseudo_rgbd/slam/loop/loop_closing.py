@@ -1,7 +1,7 @@
 """Loop closing on the SLAM map (ORB-SLAM2 LoopClosing, RGB-D: SE(3)), and the relocaliser the
 tracker calls when it is lost. These two classes are the only ones here that touch the SLAM ``Map``
 / ``KeyFrame`` objects (attributes used: kf.id, desc, uv, depth, mp, T_wc, covis, parent, bad,
-segment, camera; map.lock, keyframes, points.{pos, desc, bad, first_kf, obs, visible, found},
+segment, camera; map.lock, map.update_lock, keyframes, points.{pos, desc, bad, first_kf, obs, visible, found},
 kf_pose, update_connections); the work is done by the array-level modules of this package.
 
 Per keyframe (``insert`` from local mapping, processed in the loop-closing thread):
@@ -306,7 +306,7 @@ class LoopCloser:
         t0 = time.perf_counter()
         m = self.map
         pts = m.points
-        with m.lock:
+        with m.update_lock, m.lock:
             if kf.bad or cand.bad:
                 return None
             all_ids = list(m.keyframes)
