@@ -23,6 +23,7 @@ import dataclasses
 import queue
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
@@ -154,6 +155,7 @@ class System:
         self.motion = motion or MotionModel("constant_velocity")
         self.observers = list(observers or [])
         self.extractor = OrbExtractor.from_config(cfg)
+        self._feat_pool: ThreadPoolExecutor | None = None  # ORB extraction beside depth / pose inference
         self.map = Map()
         self.local_mapping = LocalMapping(cfg, self.map, self.K)
         lc = loop_cfg if loop_cfg is not None else LoopConfig.from_yaml(default_loop_config_path())
@@ -183,23 +185,30 @@ class System:
 
     # -------------------------------------------------------------------------------- per frame
     def prepare(self, fd: FrameData, prev_image: np.ndarray | None) -> "_Prepared":
-        """Per-frame work that does not need the map: resize, depth, pose-net motion, ORB features.
-        Thread-safe with respect to tracking (run() does it one frame ahead in a reader thread)."""
-        t = time.perf_counter()
+        """Per-frame work that does not need the map: resize, depth, pose-net motion, ORB features (in a
+        worker thread, beside the networks). Thread-safe with respect to tracking (run() does it frames
+        ahead in a reader thread)."""
         img = fd.image
         if img.shape[1] != self.size[0]:
             img = cv2.resize(img, self.size, interpolation=cv2.INTER_AREA)
+        if self._feat_pool is None:
+            self._feat_pool = ThreadPoolExecutor(1, thread_name_prefix="slam-orb")
+        feat = self._feat_pool.submit(self._features, img)  # OpenCV and onnxruntime release the GIL: in parallel
+        t = time.perf_counter()
         D = self.depth(fd, self.size)
         D_kp = edge_masked_depth(D, self.cfg.depth_edge_radius, self.cfg.depth_edge_ratio) if D is not None else None
         t_depth = time.perf_counter() - t
         t = time.perf_counter()
         T_rel = self.motion.relative_net(fd.image, prev_image)
         t_pose = time.perf_counter() - t
+        feats, t_feat = feat.result()
+        return _Prepared(fd, img, D, D_kp, feats, T_rel, t_depth, t_pose, t_feat)
+
+    def _features(self, img: np.ndarray):
+        """ORB features of the tracking-size image and the seconds they took."""
         t = time.perf_counter()
         gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img
-        feats = self.extractor.extract(gray, self.cam)
-        t_feat = time.perf_counter() - t
-        return _Prepared(fd, img, D, D_kp, feats, T_rel, t_depth, t_pose, t_feat)
+        return self.extractor.extract(gray, self.cam), time.perf_counter() - t
 
     def process(self, fd: FrameData) -> FrameRecord:
         """Track one input frame (prepare + track); returns its record."""
@@ -360,6 +369,9 @@ class System:
         else:
             self.local_mapping.finish()
             self.closer.finish()
+        if self._feat_pool is not None:
+            self._feat_pool.shutdown(wait=True)
+            self._feat_pool = None
         self._loop_events()
         self.timing["local_ba"] = self.local_mapping.ba_time_s
         self.timing["loop"] = self.closer.time_s
