@@ -6,6 +6,7 @@
 # finished run (time budget spent) only re-exports. Logs: runs/NAME/train.log, runs/NAME/metrics.jsonl.
 # Outputs: models/NAME/{depth.onnx,pose.onnx,model.json,weights.pt,train_config.yaml,metrics.jsonl}
 # and, for 7scenes, models/7scenes/eval_depth_800-1000-5.json (frames 800:1000:5, median scaled, cap 10 m).
+# kitti starts from the models/7scenes weights (train.init in configs/train/kitti.yaml): train 7scenes first.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}

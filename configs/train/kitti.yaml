@@ -1,6 +1,8 @@
-# Shipped model models/kitti: SC-Depth V1 trained from scratch, self-supervised, on the 160 frames of KITTI
-# odometry sequence 07 that the shared data holds (left grayscale camera, 10 Hz). No GT depth exists, so
-# validation is photometric only. Sized for ~25 minutes of CPU training; see models/kitti/README.md.
+# Shipped model models/kitti: SC-Depth V1, self-supervised on the 160 frames of KITTI odometry sequence 07
+# that the shared data holds (left grayscale camera, 10 Hz), starting from the models/7scenes weights (in the
+# place of the ImageNet encoder sc_depth_pl starts from; none can be downloaded). From scratch the depth
+# collapsed to a constant (~0.22 everywhere, smoothness loss 0 by iteration 100, photometric loss flat at
+# 0.21 over 696 iterations). No GT depth exists, so validation is photometric only.
 # Keys not listed here take the defaults of configs/train/default.yaml.
 data:
   kind: sequence  # a KITTI odometry sequence folder (image_0/, calib.txt, times.txt)
@@ -23,9 +25,10 @@ optim:
   batch_size: 4  # snippets per iteration
 train:
   out_dir: runs/kitti  # checkpoints + metrics.jsonl + previews (git-ignored)
-  max_minutes: 25  # CPU time budget (training wall time, summed over resumes)
+  init: models/7scenes  # start from the indoor model's weights (real-image features; see the header)
+  max_minutes: 95  # CPU time budget (training wall time, summed over resumes)
   ckpt_every: 50  # iterations between checkpoints
-  val_every: 100  # iterations between validations
+  val_every: 50  # iterations between validations
   log_every: 10  # iterations between train records
   preview_every: 100  # iterations between depth previews
   num_threads: 1  # measured: 1 thread beats 2 on the shared 2-core machine
