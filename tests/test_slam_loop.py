@@ -10,6 +10,7 @@ see the issue note.)
 """
 
 import dataclasses
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -21,10 +22,24 @@ from pseudo_rgbd.slam.depth_source import SensorDepth  # noqa: E402
 from pseudo_rgbd.slam.optimizer import Intrinsics  # noqa: E402
 from pseudo_rgbd.slam.system import System  # noqa: E402
 from pseudo_rgbd.slam.tracking import Tracker  # noqa: E402
-from types import SimpleNamespace  # noqa: E402
 
 BLACK = (60, 65)  # positions of the black frames in the run
 LONG_BLACK = (60, 75)  # 15 black frames: more than reloc_max_frames (10) + 1
+FAILED_TRIES = 3  # relocalisation attempts after the long blackout that are made to fail
+
+
+class FailingFirst:
+    """A relocaliser whose first n calls on frames with keypoints fail (a hard place to relocalise)."""
+
+    def __init__(self, inner, n):
+        self.inner, self.n, self.calls = inner, n, 0
+
+    def relocalize(self, desc, *args, **kw):
+        if len(desc):
+            self.calls += 1
+            if self.calls <= self.n:
+                return None
+        return self.inner.relocalize(desc, *args, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -46,23 +61,6 @@ def runs():
             s.tracker.relocalizer = FailingFirst(s.tracker.relocalizer, n_fail)
         out[name] = s.run(fr, progress=False, prefetch=0)
     return out, gt
-
-
-FAILED_TRIES = 3  # relocalisation attempts after the long blackout that are made to fail
-
-
-class FailingFirst:
-    """A relocaliser whose first n calls on frames with keypoints fail (a hard place to relocalise)."""
-
-    def __init__(self, inner, n):
-        self.inner, self.n, self.calls = inner, n, 0
-
-    def relocalize(self, desc, *args, **kw):
-        if len(desc):
-            self.calls += 1
-            if self.calls <= self.n:
-                return None
-        return self.inner.relocalize(desc, *args, **kw)
 
 
 def test_blackout_recovered_by_relocalisation(runs):

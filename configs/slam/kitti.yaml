@@ -9,8 +9,9 @@ init_from_gt: false        # start at the first ground-truth pose instead of the
 # extra residual uR = u - bf/d, i.e. an inverse-depth error scaled by bf: a larger bf trusts the (predicted)
 # depth more against the 2D reprojection; a smaller bf makes tracking closer to monocular.
 bf: 40.0                   # network depth (model units; models/kitti and models/7scenes both predict a median
-                           # ~0.4 there): the trust of configs/slam/tum.yaml. The metric rig value below made
-                           # a predicted depth error of a few % cost tens of px: 59/160 frames lost (see issue 4)
+                           # ~0.4 there): the trust of configs/slam/tum.yaml. The metric rig value below makes
+                           # a few % of predicted depth error cost tens of px (KITTI 07 0-159 with models/kitti:
+                           # ATE 0.632 m at 387.57, 0.451 / 0.473 m at 40, 0.512 / 0.546 m at 20)
 sensor_bf: 387.57          # bf with --depth sensor: the KITTI stereo rig, 0.54 m x 718.856 px (ORB-SLAM2 KITTI00-02.yaml)
 th_depth: 35.0             # close/far split: depth > th_depth*bf/fx (~19 m on KITTI) is far
 min_depth: 0.1             # depths below this are invalid

@@ -155,7 +155,7 @@ class System:
         self.motion = motion or MotionModel("constant_velocity")
         self.observers = list(observers or [])
         self.extractor = OrbExtractor.from_config(cfg)
-        self._feat_pool: ThreadPoolExecutor | None = None  # ORB extraction beside depth / pose inference
+        self._feat_pool = ThreadPoolExecutor(1, thread_name_prefix="slam-orb")  # ORB beside depth / pose inference
         self.map = Map()
         self.local_mapping = LocalMapping(cfg, self.map, self.K)
         lc = loop_cfg if loop_cfg is not None else LoopConfig.from_yaml(default_loop_config_path())
@@ -191,8 +191,6 @@ class System:
         img = fd.image
         if img.shape[1] != self.size[0]:
             img = cv2.resize(img, self.size, interpolation=cv2.INTER_AREA)
-        if self._feat_pool is None:
-            self._feat_pool = ThreadPoolExecutor(1, thread_name_prefix="slam-orb")
         feat = self._feat_pool.submit(self._features, img)  # OpenCV and onnxruntime release the GIL: in parallel
         t = time.perf_counter()
         D = self.depth(fd, self.size)
@@ -369,9 +367,7 @@ class System:
         else:
             self.local_mapping.finish()
             self.closer.finish()
-        if self._feat_pool is not None:
-            self._feat_pool.shutdown(wait=True)
-            self._feat_pool = None
+        self._feat_pool.shutdown(wait=True)
         self._loop_events()
         self.timing["local_ba"] = self.local_mapping.ba_time_s
         self.timing["loop"] = self.closer.time_s
