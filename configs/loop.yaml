@@ -33,6 +33,9 @@ verify_refine: pnp          # final loop transform: pnp (current keypoints repro
 ransac_iterations: 500      # 3-point hypotheses at most (stops earlier at 99.9 % confidence)
 ransac_th_px: 3.0           # inlier: reprojection error below this in both images (px; ORB-SLAM2 sqrt(9.21))
 ransac_th_depth_rel: 0.1    # inlier: predicted depth within this fraction of the measured depth
+epipolar_fallback: true     # after a failed 3D-3D RANSAC: inliers by essential-matrix RANSAC (depth-free), pose by a two-view BA
+epipolar_th_px: 1.0         # essential-matrix RANSAC: distance to the epipolar line (px)
+epipolar_depth_sigma: 0.15  # relative depth error assumed by its two-view BA (pixels at 1 px fix the rest)
 
 # --- correction (pose graph in GTSAM: BetweenFactorPose3 + Huber, Levenberg-Marquardt)
 pg_sigma_rot: 0.02          # rotation sigma of a pose-graph edge (rad)

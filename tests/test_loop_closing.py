@@ -39,7 +39,7 @@ def _pose(i, n_lap):
     return make_T(R, [np.cos(a), np.sin(a), 0.5])
 
 
-def _observe(Xw, desc, T_wc, rng):
+def _observe(Xw, desc, T_wc, rng, depth_noise=0.005):
     T_cw = inv_T(T_wc)
     Xc = Xw @ T_cw[:3, :3].T + T_cw[:3, 3]
     z = Xc[:, 2]
@@ -51,22 +51,26 @@ def _observe(Xw, desc, T_wc, rng):
     bits = np.unpackbits(desc[idx], axis=1)
     flip = rng.random(bits.shape) < 0.02
     d = np.packbits(bits ^ flip, axis=1)
-    return idx, uv[idx] + rng.normal(0, 0.5, (len(idx), 2)), z[idx] * (1 + rng.normal(0, 0.005, len(idx))), d
+    return idx, uv[idx] + rng.normal(0, 0.5, (len(idx), 2)), z[idx] * (1 + rng.normal(0, depth_noise, len(idx))), d
 
 
-@pytest.mark.parametrize("lost_at,hops", [(None, 1), (18, 1), (None, 2)])
-def test_loop_closer_detects_verifies_and_corrects_a_drifting_loop(lost_at, hops):
+@pytest.mark.parametrize("lost_at,hops,depth_noise,fallback", [
+    (None, 1, 0.005, True), (18, 1, 0.005, True), (None, 2, 0.005, True), (None, 1, 0.15, True),
+    (None, 1, 0.15, False)])
+def test_loop_closer_detects_verifies_and_corrects_a_drifting_loop(lost_at, hops, depth_noise, fallback):
     """lost_at: tracking is lost there and a new map segment starts at a wrong pose (0.5 m, 20 deg
     off); the loop must then join the segments. hops: min_score_hops (ORB-SLAM2: 1; shipped: 2, which
     detects this loop two keyframes earlier, 40 deg short of the lap, where the pose graph removes
-    less of the biased drift: the map error drops 1.6x instead of 3x)."""
+    less of the biased drift: the map error drops 1.6x instead of 3x). depth_noise: relative depth
+    error per observation; at 15 % (learned depth) the loop is closed only through the epipolar
+    fallback of the verification."""
     rng = np.random.default_rng(0)
     Xw, desc = _room(rng)
     n_lap, n_kf = 36, 46
     vocab = train_vocabulary(np.concatenate([desc, desc ^ 1, desc ^ 2]), np.arange(3 * len(desc)) // 300,
                              k=10, levels=3, seed=0)
     m = Map()
-    closer = LoopCloser(vocab, m, LoopConfig(min_score_hops=hops), threaded=False)
+    closer = LoopCloser(vocab, m, LoopConfig(min_score_hops=hops, epipolar_fallback=fallback), threaded=False)
     drift = make_T(so3_exp([0, np.deg2rad(0.6), 0]), [0.01, 0.0, 0.01])  # per keyframe: yaw + translation bias
     T_est = _pose(0, n_lap)
     created_at: dict[int, tuple[int, int]] = {}  # world point -> (map point id, keyframe that created it)
@@ -87,7 +91,7 @@ def test_loop_closer_detects_verifies_and_corrects_a_drifting_loop(lost_at, hops
             T_est = make_T(so3_exp([0, 0, np.deg2rad(20)]), [0.5, -0.3, 0.0]) @ T_est
             created_at = {}
         true_poses.append(T_true)
-        idx, uv, z, d = _observe(Xw, desc, T_true, rng)
+        idx, uv, z, d = _observe(Xw, desc, T_true, rng, depth_noise)
         feats = Features(uv, uv, np.zeros(len(idx), np.int64), np.zeros(len(idx), np.float32), d)
         f = Frame(i, i, i / 10, CAM, feats, None, 40.0, 40.0, 0.05)
         f.depth_kp = z
@@ -129,6 +133,9 @@ def test_loop_closer_detects_verifies_and_corrects_a_drifting_loop(lost_at, hops
         with m.lock:  # tracking goes on from the (corrected) keyframe pose, in its (merged) segment
             T_est = m.keyframes[kf.id].T_wc.copy()
             segment = m.keyframes[kf.id].segment
+    if not fallback:
+        assert closer.n_loops == 0  # the 3D-3D RANSAC alone rejects the noisy-depth revisit
+        return
     assert closer.n_loops >= 1
     ev = closer.events[0]
     assert ev.kf_id - ev.cand_id >= n_lap - 8  # the revisit of the start, not a neighbour
@@ -148,8 +155,10 @@ def test_loop_closer_detects_verifies_and_corrects_a_drifting_loop(lost_at, hops
     assert fused >= 40
     assert closer.epoch == closer.n_loops
     # map points moved with their keyframes: the map as a whole is much closer to the truth
-    # (two segments: the seam where tracking was lost keeps its error until another loop links it)
-    assert point_err_after < point_err_before / (3.0 if lost_at is None and hops == 1 else 1.5)
+    # (two segments: the seam where tracking was lost keeps its error until another loop links it;
+    # with 15 % depth noise each point keeps its own error of ~0.3 m, the floor of this median)
+    gain = 3.0 if lost_at is None and hops == 1 else 1.5
+    assert point_err_after < point_err_before / (gain if depth_noise < 0.05 else 2.0)
     if lost_at is not None:
         with m.lock:
             assert {k.segment for k in m.keyframes.values()} == {0}

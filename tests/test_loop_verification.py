@@ -129,8 +129,9 @@ def test_bow_matching_only_pairs_features_of_the_same_node():
 
 def test_reprojection_refinement_beats_the_3d_fit_with_noisy_depth():
     """Learned depth errs by several per cent: the 3D-3D refit inherits that error, the reprojection
-    refinement (verify_refine: pnp) pins the pose with the pixels. Same views, both settings."""
-    errs = {"3d": [], "pnp": []}
+    refinement (verify_refine: pnp) pins the pose with the pixels, the two-view BA (twoview) with the
+    pixels of both images. Same views, all settings."""
+    errs = {"3d": [], "pnp": [], "twoview": []}
     for seed in range(4):
         Xw, desc = _scene(seed)
         T_wa = make_T(so3_exp([0.0, 0.2, 0.0]), [0.1, 0.0, -0.2])
@@ -142,8 +143,42 @@ def test_reprojection_refinement_beats_the_3d_fit_with_noisy_depth():
             r = verify_loop(fa, fb, K, SIZE, VerifyParams(matcher="bruteforce", refine=mode))
             assert r.ok, (mode, r.stage, r.n_inliers)
             errs[mode].append(_pose_err(r.T_cand_cur, inv_T(T_wb) @ T_wa))
-    e3, ep = np.array(errs["3d"]), np.array(errs["pnp"])
-    print("translation error 3d %.4f pnp %.4f m; rotation 3d %.3f pnp %.3f deg"
-          % (e3[:, 0].mean(), ep[:, 0].mean(), e3[:, 1].mean(), ep[:, 1].mean()))
+    e3, ep, e2 = np.array(errs["3d"]), np.array(errs["pnp"]), np.array(errs["twoview"])
+    print("translation error 3d %.4f pnp %.4f twoview %.4f m; rotation 3d %.3f pnp %.3f twoview %.3f deg"
+          % (e3[:, 0].mean(), ep[:, 0].mean(), e2[:, 0].mean(), e3[:, 1].mean(), ep[:, 1].mean(), e2[:, 1].mean()))
     assert ep[:, 0].mean() < 0.5 * e3[:, 0].mean(), (ep, e3)
     assert ep[:, 1].mean() < e3[:, 1].mean(), (ep, e3)
+    # the two-view BA also uses the candidate's pixels (the 3D points are free, depth only weakly held)
+    assert e2[:, 0].mean() < ep[:, 0].mean() and e2[:, 1].mean() < ep[:, 1].mean(), (e2, ep)
+
+
+def test_epipolar_fallback_accepts_a_true_loop_whose_depth_is_too_noisy_for_the_3d_fit():
+    """Learned depth of two views 0.5 m apart can disagree by 10-40 % (measured on the synthetic room
+    with models/synthetic): the 3D-3D RANSAC finds no consistent set; the depth-free fallback
+    (essential-matrix inliers, PnP pose) accepts the true place with a usable pose and still rejects
+    another place and the same texture on another geometry."""
+    rng = np.random.default_rng(7)
+    Xw, desc = _scene(2)
+    T_wa = make_T(so3_exp([0.0, 0.2, 0.0]), [0.1, 0.0, -0.2])
+    T_wb = make_T(so3_exp([0.05, 0.45, -0.03]), [0.5, 0.1, 0.1])
+    fa, idx_a = _view(Xw, desc, T_wa, rng, depth_noise=0.15)
+    fb, idx_b = _view(Xw, desc, T_wb, rng, depth_noise=0.15)
+    off = verify_loop(fa, fb, K, SIZE, VerifyParams(matcher="bruteforce", epipolar_fallback=False))
+    assert not off.ok and off.stage == "ransac", off.stage
+    r = verify_loop(fa, fb, K, SIZE, VerifyParams(matcher="bruteforce", epipolar_fallback=True))
+    assert r.ok and r.stage == "ok-epipolar", (r.stage, r.n_ransac, r.n_inliers)
+    assert r.n_inliers >= 0.8 * r.n_matches
+    et, er = _pose_err(r.T_cand_cur, inv_T(T_wb) @ T_wa)
+    print(f"fallback pose error {et:.3f} m {er:.2f} deg")
+    assert et < 0.03 and er < 0.5
+    # the inlier correspondences are true ones (the same scene point on both sides; clutter follows)
+    real = (r.idx_cur < len(idx_a)) & (r.idx_cand < len(idx_b))
+    assert real.all()
+    assert (idx_a[r.idx_cur] == idx_b[r.idx_cand]).all()
+    Xw2, desc2 = _scene(5)
+    fc, _ = _view(Xw2, desc2, T_wb, rng, depth_noise=0.15)
+    assert not verify_loop(fa, fc, K, SIZE, VerifyParams(matcher="bruteforce")).ok
+    perm = rng.permutation(len(Xw))
+    fd, _ = _view(Xw[perm], desc, T_wb, rng, depth_noise=0.15)
+    r3 = verify_loop(fa, fd, K, SIZE, VerifyParams(matcher="bruteforce"))
+    assert r3.n_matches >= 20 and not r3.ok

@@ -49,6 +49,9 @@ class LoopConfig:
     guided_max_dist: int = _V.guided_max_dist
     min_inliers: int = _V.min_inliers
     verify_refine: str = _V.refine
+    epipolar_fallback: bool = _V.epipolar_fallback
+    epipolar_th_px: float = _V.epipolar_th_px
+    epipolar_depth_sigma: float = _V.epipolar_depth_sigma
     ransac_iterations: int = _R.iterations
     ransac_th_px: float = _R.th_px
     ransac_th_depth_rel: float = _R.th_depth_rel
@@ -77,7 +80,8 @@ class LoopConfig:
             matcher=self.matcher, bow_ratio=self.bow_ratio, bow_max_dist=self.bow_max_dist, bf_ratio=self.bf_ratio,
             bf_max_dist=self.bf_max_dist, min_matches=self.min_matches, min_ransac_inliers=self.min_ransac_inliers,
             guided_radius=self.guided_radius, guided_max_dist=self.guided_max_dist, min_inliers=self.min_inliers,
-            refine=self.verify_refine,
+            refine=self.verify_refine, epipolar_fallback=self.epipolar_fallback,
+            epipolar_th_px=self.epipolar_th_px, epipolar_depth_sigma=self.epipolar_depth_sigma,
             ransac=RansacParams(iterations=self.ransac_iterations, th_px=self.ransac_th_px,
                                 th_depth_rel=self.ransac_th_depth_rel))
 
@@ -101,8 +105,8 @@ class LoopConfig:
         cfg = fill_flat_dataclass(LoopConfig, d, source)
         if cfg.matcher not in ("bow", "bruteforce"):
             raise ConfigError(f"{source}: key 'matcher': expected bow or bruteforce, got {cfg.matcher!r}")
-        if cfg.verify_refine not in ("pnp", "3d"):
-            raise ConfigError(f"{source}: key 'verify_refine': expected pnp or 3d, got {cfg.verify_refine!r}")
+        if cfg.verify_refine not in ("pnp", "twoview", "3d"):
+            raise ConfigError(f"{source}: key 'verify_refine': expected pnp, twoview or 3d, got {cfg.verify_refine!r}")
         return cfg
 
     @staticmethod

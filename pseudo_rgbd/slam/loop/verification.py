@@ -1,5 +1,9 @@
 """Geometric verification of a loop candidate: ORB matches -> 3D-3D RANSAC (SE(3), scale fixed, as
 ORB-SLAM2 for RGB-D) -> guided search by projection -> refit on all inliers -> minimum inlier count.
+When the 3D-3D RANSAC finds too few inliers (learned depth whose errors between two distant views
+exceed its pixel / depth tolerance), an optional depth-free fallback classifies the matches by an
+essential-matrix RANSAC and takes the pose from a two-view bundle adjustment where the depths
+only set the scale.
 
 Everything works on plain arrays (``KeyframeFeatures``): descriptors (N,32) uint8, undistorted
 keypoints (N,2) px, camera-frame 3D points (N,3) (NaN where there is no depth), optional direct-index
@@ -334,7 +338,12 @@ class VerifyParams:
     #                        most repeated-structure aliases on 7-Scenes, see tools/eval_place_recognition.py)
     distinct_cell: float = 3.0  # px: inliers at the same position (multi-level duplicates) count once
     refine: str = "pnp"  # final T: "pnp" = the current keypoints reprojected from the candidate's points
-    #                      (robust Gauss-Newton; the current depth is not used), "3d" = the 3D-3D refit only
+    #                      (robust Gauss-Newton; the current depth is not used), "twoview" = the two-view BA
+    #                      of refine_two_view (pixels of both images, depth at epipolar_depth_sigma), "3d" = the
+    #                      3D-3D refit only
+    epipolar_fallback: bool = True  # after a failed 3D-3D RANSAC: essential-matrix inliers + PnP pose
+    epipolar_th_px: float = 1.0  # essential-matrix RANSAC threshold (px, distance to the epipolar line)
+    epipolar_depth_sigma: float = 0.15  # relative depth error assumed by the fallback's two-view BA
     ransac: RansacParams = field(default_factory=RansacParams)
 
 
@@ -394,6 +403,8 @@ def verify_loop(cur: KeyframeFeatures, cand: KeyframeFeatures, K: np.ndarray, im
         return VerifyResult(False, None, len(ia), 0, 0, z, z, stage="matches")
     fit = ransac_rigid(cur.Xc[ia], cand.Xc[ib], p.ransac, cur.uv[ia], cand.uv[ib], K)
     if fit is None or fit.n_inliers < p.min_ransac_inliers:
+        if p.epipolar_fallback:
+            return verify_epipolar(cur, cand, ia, ib, K, p)
         return VerifyResult(False, None, len(ia), 0 if fit is None else fit.n_inliers, 0, z, z, stage="ransac")
     n_ransac = fit.n_inliers
     T = fit.T
@@ -417,4 +428,71 @@ def verify_loop(cur: KeyframeFeatures, cand: KeyframeFeatures, K: np.ndarray, im
     ok = n_inl >= p.min_inliers
     if ok and p.refine == "pnp":
         T = refine_by_reprojection(T, cand.Xc[all_b[inl]], cur.uv[all_a[inl]], K)
+    elif ok and p.refine == "twoview":
+        ja, jb = all_a[inl], all_b[inl]
+        T, _ = refine_two_view(T, cur.Xc[ja], cand.Xc[jb], cur.uv[ja], cand.uv[jb], K, p.epipolar_depth_sigma)
     return VerifyResult(ok, T, len(ia), n_ransac, n_inl, all_a[inl], all_b[inl], rmse, "ok" if ok else "inliers")
+
+
+def refine_two_view(T_cand_cur: np.ndarray, X_cur: np.ndarray, X_cand: np.ndarray, uv_cur: np.ndarray,
+                    uv_cand: np.ndarray, K: np.ndarray, depth_rel_sigma: float, iterations: int = 10
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Two-view bundle adjustment of matched keypoints: the candidate camera fixed at the origin, the
+    current camera's pose and one point per pair free; each point observed in both images by the RGB-D
+    residual (u, v, uR) with the uR row's sigma set so that depth counts with a relative error of
+    depth_rel_sigma (at the median candidate depth; pixels at 1 px). With learned depth whose error
+    between distant views exceeds 10 %, the pixels fix the rotation and translation direction and the
+    depths only the scale. X_*: camera-frame points (N,3), uv_*: (N,2) px. Returns (T_cand_cur, inlier
+    (N,) bool: neither observation is a chi^2 outlier after the robust pass)."""
+    from ..optimizer import BAProblem, Intrinsics, local_bundle_adjustment
+
+    n = len(X_cand)
+    bf = float(K[0, 0]) * 0.1  # virtual baseline: 0.1 depth units (only bf / depth sigma matters)
+    z_med = float(np.median(X_cand[:, 2]))
+    intr = Intrinsics(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), bf)
+    uv = np.r_[uv_cand, uv_cur].astype(np.float64)
+    ur = np.r_[uv_cand[:, 0] - bf / X_cand[:, 2], uv_cur[:, 0] - bf / X_cur[:, 2]]
+    prob = BAProblem(intr, np.stack([np.eye(4), T_cand_cur]), np.array([True, False]), X_cand.astype(np.float64),
+                     np.r_[np.zeros(n, np.int64), np.ones(n, np.int64)], np.r_[np.arange(n), np.arange(n)],
+                     uv, ur, np.ones(2 * n), iterations=iterations,
+                     depth_sigma=max(bf * depth_rel_sigma / max(z_med, 1e-9), 1e-3))
+    res = local_bundle_adjustment(prob)
+    return res.poses[1], ~(res.outlier[:n] | res.outlier[n:])
+
+
+def verify_epipolar(cur: KeyframeFeatures, cand: KeyframeFeatures, ia: np.ndarray, ib: np.ndarray,
+                    K: np.ndarray, params: VerifyParams) -> VerifyResult:
+    """Depth-free classification, depth-weak pose for the matches ia -> ib (both with 3D): inliers of an
+    essential-matrix RANSAC (cv2.findEssentialMat, epipolar_th_px) in front of both cameras; initial
+    T_cand_cur by PnP (SQPnP + robust reprojection refinement) of the candidate's points; final pose by
+    the two-view BA (refine_two_view); accepted with at least min_inliers distinct BA inliers. The
+    essential matrix's own pose is not used: it is ill-conditioned in near-planar scenes (walls)."""
+    p = params
+    z = np.zeros(0, np.int64)
+
+    def fail(stage: str, n_epi: int = 0) -> VerifyResult:
+        return VerifyResult(False, None, len(ia), n_epi, 0, z, z, stage=stage)
+
+    if len(ia) < max(p.min_inliers, 5):
+        return fail("epipolar")
+    uc, uk = np.ascontiguousarray(cur.uv[ia], np.float64), np.ascontiguousarray(cand.uv[ib], np.float64)
+    E, mask = cv2.findEssentialMat(uc, uk, K, cv2.RANSAC, 0.999, p.epipolar_th_px)
+    if E is None or E.shape[0] < 3:
+        return fail("epipolar")
+    _, _, _, mask = cv2.recoverPose(E[:3], uc, uk, K, mask=mask.copy())
+    inl = mask.ravel() > 0
+    n_epi = int(inl.sum())
+    if distinct_count(uc[inl], p.distinct_cell) < p.min_inliers:
+        return fail("epipolar", n_epi)
+    ja, jb, uc, uk = ia[inl], ib[inl], uc[inl], uk[inl]
+    ok_pnp, rvec, tvec = cv2.solvePnP(cand.Xc[jb], uc, K, None, flags=cv2.SOLVEPNP_SQPNP)
+    if not ok_pnp:
+        return fail("pnp", n_epi)
+    T0 = refine_by_reprojection(inv_T(make_T(cv2.Rodrigues(rvec)[0], tvec.ravel())), cand.Xc[jb], uc, K)
+    T, good = refine_two_view(T0, cur.Xc[ja], cand.Xc[jb], uc, uk, K, p.epipolar_depth_sigma)
+    n_inl = distinct_count(uc[good], p.distinct_cell)
+    if n_inl < p.min_inliers:
+        return fail("epipolar-ba", n_epi)
+    e = cand.Xc[jb[good]] - (cur.Xc[ja[good]] @ T[:3, :3].T + T[:3, 3])
+    rmse = float(np.sqrt((e**2).sum(1).mean()))
+    return VerifyResult(True, T, len(ia), n_epi, n_inl, ja[good], jb[good], rmse, "ok-epipolar")
