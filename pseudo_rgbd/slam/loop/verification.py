@@ -404,7 +404,7 @@ def verify_loop(cur: KeyframeFeatures, cand: KeyframeFeatures, K: np.ndarray, im
     fit = ransac_rigid(cur.Xc[ia], cand.Xc[ib], p.ransac, cur.uv[ia], cand.uv[ib], K)
     if fit is None or fit.n_inliers < p.min_ransac_inliers:
         if p.epipolar_fallback:
-            return verify_epipolar(cur, cand, ia, ib, K, p)
+            return verify_epipolar(cur, cand, ia, ib, K, image_size, p)
         return VerifyResult(False, None, len(ia), 0 if fit is None else fit.n_inliers, 0, z, z, stage="ransac")
     n_ransac = fit.n_inliers
     T = fit.T
@@ -461,19 +461,21 @@ def refine_two_view(T_cand_cur: np.ndarray, X_cur: np.ndarray, X_cand: np.ndarra
 
 
 def verify_epipolar(cur: KeyframeFeatures, cand: KeyframeFeatures, ia: np.ndarray, ib: np.ndarray,
-                    K: np.ndarray, params: VerifyParams) -> VerifyResult:
-    """Depth-free classification, depth-weak pose for the matches ia -> ib (both with 3D): inliers of an
-    essential-matrix RANSAC (cv2.findEssentialMat, epipolar_th_px) in front of both cameras; initial
-    T_cand_cur by PnP (SQPnP + robust reprojection refinement) of the candidate's points; final pose by
-    the two-view BA (refine_two_view); accepted with at least min_inliers distinct BA inliers. The
-    essential matrix's own pose is not used: it is ill-conditioned in near-planar scenes (walls)."""
+                    K: np.ndarray, image_size: tuple[int, int], params: VerifyParams) -> VerifyResult:
+    """Depth-free classification, depth-weak pose for the matches ia -> ib (both with 3D), in the
+    stages of the 3D-3D path: inliers of an essential-matrix RANSAC (cv2.findEssentialMat,
+    epipolar_th_px) in front of both cameras, at least min_ransac_inliers distinct; T_cand_cur by PnP
+    (SQPnP + robust reprojection refinement) of the candidate's points, then the two-view BA
+    (refine_two_view); guided search by projection (no depth test: the depths disagree); the two-view
+    BA again on all pairs; accepted with at least min_inliers distinct BA inliers. The essential
+    matrix's own pose is not used: it is ill-conditioned in near-planar scenes (walls)."""
     p = params
     z = np.zeros(0, np.int64)
 
     def fail(stage: str, n_epi: int = 0) -> VerifyResult:
         return VerifyResult(False, None, len(ia), n_epi, 0, z, z, stage=stage)
 
-    if len(ia) < max(p.min_inliers, 5):
+    if len(ia) < max(p.min_ransac_inliers, 5):
         return fail("epipolar")
     uc, uk = np.ascontiguousarray(cur.uv[ia], np.float64), np.ascontiguousarray(cand.uv[ib], np.float64)
     E, mask = cv2.findEssentialMat(uc, uk, K, cv2.RANSAC, 0.999, p.epipolar_th_px)
@@ -482,17 +484,30 @@ def verify_epipolar(cur: KeyframeFeatures, cand: KeyframeFeatures, ia: np.ndarra
     _, _, _, mask = cv2.recoverPose(E[:3], uc, uk, K, mask=mask.copy())
     inl = mask.ravel() > 0
     n_epi = int(inl.sum())
-    if distinct_count(uc[inl], p.distinct_cell) < p.min_inliers:
+    if distinct_count(uc[inl], p.distinct_cell) < p.min_ransac_inliers:
         return fail("epipolar", n_epi)
-    ja, jb, uc, uk = ia[inl], ib[inl], uc[inl], uk[inl]
-    ok_pnp, rvec, tvec = cv2.solvePnP(cand.Xc[jb], uc, K, None, flags=cv2.SOLVEPNP_SQPNP)
+    ja, jb = ia[inl], ib[inl]
+    ok_pnp, rvec, tvec = cv2.solvePnP(cand.Xc[jb], cur.uv[ja], K, None, flags=cv2.SOLVEPNP_SQPNP)
     if not ok_pnp:
         return fail("pnp", n_epi)
-    T0 = refine_by_reprojection(inv_T(make_T(cv2.Rodrigues(rvec)[0], tvec.ravel())), cand.Xc[jb], uc, K)
-    T, good = refine_two_view(T0, cur.Xc[ja], cand.Xc[jb], uc, uk, K, p.epipolar_depth_sigma)
-    n_inl = distinct_count(uc[good], p.distinct_cell)
+    T = refine_by_reprojection(inv_T(make_T(cv2.Rodrigues(rvec)[0], tvec.ravel())), cand.Xc[jb], cur.uv[ja], K)
+    T, good = refine_two_view(T, cur.Xc[ja], cand.Xc[jb], cur.uv[ja], cand.uv[jb], K, p.epipolar_depth_sigma)
+    ja, jb = ja[good], jb[good]
+    # guided search: the candidate's other points projected into the current frame
+    free_a = np.ones(len(cur), bool)
+    free_a[ja] = False
+    Xb = cand.Xc.copy()
+    Xb[jb] = np.nan
+    w, h = image_size
+    ga, gb, _ = match_by_projection(inv_T(T), Xb, cand.desc, cur.uv, cur.desc, K, w, h, p.guided_radius,
+                                    p.guided_max_dist, free_a)
+    ok3 = np.isfinite(cur.Xc[ga, 0])
+    ja, jb = np.r_[ja, ga[ok3]], np.r_[jb, gb[ok3]]
+    T, good = refine_two_view(T, cur.Xc[ja], cand.Xc[jb], cur.uv[ja], cand.uv[jb], K, p.epipolar_depth_sigma)
+    ja, jb = ja[good], jb[good]
+    n_inl = distinct_count(cur.uv[ja], p.distinct_cell)
     if n_inl < p.min_inliers:
-        return fail("epipolar-ba", n_epi)
-    e = cand.Xc[jb[good]] - (cur.Xc[ja[good]] @ T[:3, :3].T + T[:3, 3])
+        return fail("epipolar-inliers", n_epi)
+    e = cand.Xc[jb] - (cur.Xc[ja] @ T[:3, :3].T + T[:3, 3])
     rmse = float(np.sqrt((e**2).sum(1).mean()))
-    return VerifyResult(True, T, len(ia), n_epi, n_inl, ja[good], jb[good], rmse, "ok-epipolar")
+    return VerifyResult(True, T, len(ia), n_epi, n_inl, ja, jb, rmse, "ok-epipolar")
