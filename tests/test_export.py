@@ -219,3 +219,17 @@ def test_eval_depth_exact_with_fake_and_constant_models(sevenscenes_dir, tmp_pat
         g = fr.depth[(fr.depth > 0.1) & (fr.depth < 10.0)].astype(np.float64)
         expect.append(np.mean(np.abs(g - np.median(g)) / g))
     assert r["abs_rel"] == pytest.approx(float(np.mean(expect)), rel=1e-4)
+
+
+def test_eval_depth_calib_registers_the_ground_truth(sevenscenes_dir):
+    """--calib with depth_* keys: the ground truth is the depth registered to the colour camera (the fake
+    model returns exactly that, x2); without it the raw depth-camera map is the truth and differs."""
+    from pseudo_rgbd.io.sequences import open_sequence
+    from pseudo_rgbd.paths import CONFIGS_DIR
+
+    calib = CONFIGS_DIR / "calib" / "7scenes-color.yaml"
+    fake = _GTTimes2(open_sequence(sevenscenes_dir, "800:803", calib=calib))
+    r = evaluate_depth_model(None, sevenscenes_dir, "800:803", model=fake, progress=False, calib=calib)
+    assert r["n_images"] == 3 and r["abs_rel"] < 1e-6 and r["calib"] == str(calib)
+    raw = evaluate_depth_model(None, sevenscenes_dir, "800:803", model=fake, progress=False)
+    assert raw["abs_rel"] > 0.02

@@ -60,8 +60,10 @@ class RegionMasks:
 def evaluate_depth_model(model_dir, data_path, frames: str | None = None, max_depth: float = 10.0,
                          min_depth: float = 0.1, crop: str | None = None, json: str | Path | None = None,
                          median_scaling: bool = True, num_threads: int = 2, model=None, progress: bool = True,
-                         mask_dir=None, outside: bool = False) -> dict:
+                         mask_dir=None, outside: bool = False, calib=None) -> dict:
     """Evaluate the depth of model_dir (or an already loaded ``model`` with predict_depth) on data_path.
+    ``calib``: a calibration file overriding the sequence's (e.g. one with depth_* keys that registers an
+    unregistered depth camera to the colour images, configs/calib/7scenes-color.yaml).
 
     Ground truth = FrameData.depth (metres, 0 invalid); frames without depth (or without region pixels, with
     ``mask_dir``) are skipped.  Returns the metric dict (see module docstring) and writes it to ``json`` when
@@ -79,7 +81,7 @@ def evaluate_depth_model(model_dir, data_path, frames: str | None = None, max_de
     if model is None:
         model = load_model(model_dir, num_threads=num_threads)
     region = RegionMasks(mask_dir, outside) if mask_dir is not None else None
-    seq = open_sequence(data_path, frames=frames)
+    seq = open_sequence(data_path, frames=frames, calib=calib)
     acc = DepthMetricsAccumulator(min_depth=min_depth, max_depth=max_depth, median_scaling=median_scaling, crop=crop)
     no_gt = 0
     it = tqdm(seq, total=len(seq), desc="eval depth", unit="frame", disable=not progress)
@@ -96,7 +98,7 @@ def evaluate_depth_model(model_dir, data_path, frames: str | None = None, max_de
     res = acc.result()
     res["n_skipped"] = int(acc.n_skipped + no_gt)
     res.update({"model": str(model_dir) if model_dir is not None else None, "data": str(data_path),
-                "frames": frames, "min_depth": min_depth, "max_depth": max_depth, "median_scaling": median_scaling,
+                "frames": frames, "calib": None if calib is None else str(calib), "min_depth": min_depth, "max_depth": max_depth, "median_scaling": median_scaling,
                 "crop": crop or "none", "mask_dir": None if mask_dir is None else str(mask_dir),
                 "region": None if mask_dir is None else ("outside" if outside else "inside")})
     if json:
@@ -202,6 +204,9 @@ def register_eval_depth(eval_subparsers) -> None:
                    help="folder of per-frame PNG masks (k-th file = source frame k, nonzero = region): score only "
                    "the region's pixels, e.g. the masks/ of `synth --moving N`; the median scale uses the whole image")
     p.add_argument("--outside", action="store_true", help="with --mask-dir: score the pixels outside the masks")
+    p.add_argument("--calib", type=Path, default=None,
+                   help="calibration file overriding the sequence's; its depth_* keys register an unregistered "
+                   "depth camera to the colour images (e.g. configs/calib/7scenes-color.yaml)")
     p.add_argument("--json", type=Path, default=None, help="write the metrics to this JSON file")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (2)")
     p.set_defaults(func=_run)
@@ -210,7 +215,7 @@ def register_eval_depth(eval_subparsers) -> None:
 def _run(args) -> int:
     res = evaluate_depth_model(args.model, args.data, args.frames, args.max_depth, args.min_depth, args.crop,
                                args.json, median_scaling=not args.no_median, num_threads=args.threads,
-                               mask_dir=args.mask_dir, outside=args.outside)
+                               mask_dir=args.mask_dir, outside=args.outside, calib=args.calib)
     where = "" if res["region"] is None else f", {res['region']} the masks"
     print(f"depth metrics over {res['n_images']} images ({'median-scaled' if res['median_scaling'] else 'raw'}, "
           f"{res['min_depth']}-{res['max_depth']} m, crop {res['crop']}{where})")
