@@ -29,7 +29,7 @@ min_ransac_inliers: 20      # RANSAC inliers needed before the guided search (OR
 guided_radius: 10.0         # window (px) of the guided search by projection (ORB-SLAM2: 10)
 guided_max_dist: 100        # Hamming distance accepted by the guided search (ORB-SLAM2 TH_HIGH: 100)
 min_inliers: 50             # final inliers (distinct keypoint positions) to accept a loop (ORB-SLAM2: 40)
-verify_refine: pnp          # final loop transform: pnp (current keypoints reprojected from the candidate's points; learned depth is noisy) or 3d (3D-3D refit)
+verify_refine: pnp          # final loop transform: pnp (current keypoints reprojected from the candidate's points; learned depth is noisy), twoview (two-view BA, pixels of both images) or 3d (3D-3D refit)
 ransac_iterations: 500      # 3-point hypotheses at most (stops earlier at 99.9 % confidence)
 ransac_th_px: 3.0           # inlier: reprojection error below this in both images (px; ORB-SLAM2 sqrt(9.21))
 ransac_th_depth_rel: 0.1    # inlier: predicted depth within this fraction of the measured depth

@@ -1,4 +1,5 @@
-"""Place recognition (bag of binary words), loop verification (3D-3D RANSAC), pose-graph loop
+"""Place recognition (bag of binary words), loop verification (3D-3D RANSAC; an
+essential-matrix + two-view BA fallback for learned depth), pose-graph loop
 correction (GTSAM) and relocalisation (PnP RANSAC) for the Pseudo-RGBD SLAM.
 
 Array-level building blocks: vocabulary, database, verification, pose_graph, relocalization;

@@ -341,7 +341,7 @@ class VerifyParams:
     #                      (robust Gauss-Newton; the current depth is not used), "twoview" = the two-view BA
     #                      of refine_two_view (pixels of both images, depth at epipolar_depth_sigma), "3d" = the
     #                      3D-3D refit only
-    epipolar_fallback: bool = True  # after a failed 3D-3D RANSAC: essential-matrix inliers + PnP pose
+    epipolar_fallback: bool = True  # after a failed 3D-3D RANSAC: essential-matrix inliers, two-view BA pose
     epipolar_th_px: float = 1.0  # essential-matrix RANSAC threshold (px, distance to the epipolar line)
     epipolar_depth_sigma: float = 0.15  # relative depth error assumed by the fallback's two-view BA
     ransac: RansacParams = field(default_factory=RansacParams)
@@ -493,6 +493,8 @@ def verify_epipolar(cur: KeyframeFeatures, cand: KeyframeFeatures, ia: np.ndarra
     T = refine_by_reprojection(inv_T(make_T(cv2.Rodrigues(rvec)[0], tvec.ravel())), cand.Xc[jb], cur.uv[ja], K)
     T, good = refine_two_view(T, cur.Xc[ja], cand.Xc[jb], cur.uv[ja], cand.uv[jb], K, p.epipolar_depth_sigma)
     ja, jb = ja[good], jb[good]
+    if distinct_count(cur.uv[ja], p.distinct_cell) < p.min_ransac_inliers:
+        return fail("epipolar-ba", n_epi)
     # guided search: the candidate's other points projected into the current frame
     free_a = np.ones(len(cur), bool)
     free_a[ja] = False
