@@ -65,6 +65,7 @@ ba_window: 10              # keyframes optimised by local BA (covisible window);
 ba_iterations: 10          # Levenberg-Marquardt iterations (two passes of half)
 ba_max_points: 3000        # max points in one local BA (most observed first)
 global_ba_max_points: 20000 # max points of the BA over the whole map segment after a loop (loop.yaml global_ba)
+global_ba_follow_points: 20 # a keyframe made during a global BA moves with the solved points it sees if this many, else with its parent
 # ba_depth_sigma: local BA, network depth: sigma of the uR (depth) row = this x the level sigma. Predicted depth
 # is not consistent between keyframes (models/7scenes: per-keyframe scale spread p10-p90 5.8-7.8), and BA that
 # trusts it like a sensor bends the keyframes: 10 measured ATE 0.209 -> 0.120 m (Sim(3), 7-Scenes 1000 frames,

@@ -16,10 +16,12 @@ import time
 
 import numpy as np
 
+from ..geometry.transforms import inv_T, make_T, umeyama
 from .config import SlamConfig
 from .keyframe import KeyFrame
 from .map import Map
 from .matcher import KeypointGrid, MatchQuery, search_by_projection
+from .loop.pose_graph import correct_points
 from .optimizer import BAProblem, BAResult, Intrinsics, local_bundle_adjustment
 
 
@@ -308,8 +310,9 @@ class LocalMapping:
         with self.map.lock:
             snap = self._snapshot(kf)
             epoch = self.closer.epoch if self.closer is not None else 0
+            n_gba = self.n_global_ba
         if snap is not None:
-            self._solve_and_apply(snap, epoch)
+            self._solve_and_apply(snap, epoch, n_global_ba=n_gba)
 
     def global_ba(self, kf: KeyFrame, epoch: int) -> bool:
         """BA over every keyframe of kf's map segment (ORB-SLAM2 runs it after a loop correction: the
@@ -325,14 +328,22 @@ class LocalMapping:
         if snap is None:
             return False
         t0 = time.perf_counter()
-        ok = self._solve_and_apply(snap, epoch)
+        ok = self._solve_and_apply(snap, epoch, propagate_segment=kf.segment)
         self.global_ba_s += time.perf_counter() - t0
-        self.n_global_ba += int(ok)
         return ok
 
-    def _solve_and_apply(self, snap, epoch: int) -> bool:
+    def _solve_and_apply(self, snap, epoch: int, propagate_segment: int | None = None,
+                         n_global_ba: int | None = None) -> bool:
         """Solve a BA snapshot (in the worker process when there is one) and write poses, points and
-        outlier observations back, unless a loop correction happened since ``epoch``."""
+        outlier observations back, unless a loop correction happened since ``epoch`` or (a local BA,
+        ``n_global_ba`` = the count at its snapshot) a global BA was applied meanwhile: either moved the
+        map under it, and its stale poses would tear its window away from the rest.
+
+        propagate_segment (global BA, which runs for seconds while tracking goes on): the keyframes of
+        that segment created after the snapshot follow their spanning-tree parent's correction, and
+        the points outside the snapshot their creating keyframe's (ORB-SLAM2 RunGlobalBundleAdjustment);
+        without it they would stay where they were while their neighbours moved, a jump in the
+        trajectory where tracking switches to them."""
         prob, order, pt_ids, obs_keys = snap
         pool = self._pool
         if pool is not None:
@@ -345,11 +356,18 @@ class LocalMapping:
         with m.update_lock, m.lock:
             if self.closer is not None and self.closer.epoch != epoch:
                 return False  # a loop was corrected meanwhile: this BA would undo it
+            if n_global_ba is not None and n_global_ba != self.n_global_ba:
+                return False  # a global BA moved the map meanwhile
+            before = {k: m.kf_pose(k) for k in m.keyframes} if propagate_segment is not None else None
+            P_before = pts.pos[pt_ids].copy() if before is not None else None
             for r, k in enumerate(order):
                 if not prob.fixed[r] and not m.keyframes[k].bad:
                     m.keyframes[k].T_wc = res.poses[r]
             alive = ~pts.bad[pt_ids]
             pts.pos[pt_ids[alive]] = res.points[alive]
+            if before is not None:
+                self._propagate_correction(before, set(order), pt_ids, P_before, propagate_segment)
+                self.n_global_ba += 1
             for o in np.flatnonzero(res.outlier).tolist():
                 k, i = obs_keys[o]
                 kfo = m.keyframes[k]
@@ -357,6 +375,40 @@ class LocalMapping:
                 if kfo.mp[i] == p:
                     m.erase_observation(kfo, i)
         return True
+
+    def _propagate_correction(self, before: dict[int, np.ndarray], solved: set[int], pt_ids: np.ndarray,
+                              P_before: np.ndarray, segment: int) -> None:
+        """After a BA wrote the poses of ``solved`` and the points pt_ids (``before``: every keyframe's
+        pose just before, P_before: those points' positions): each other keyframe of the segment (created
+        after the snapshot) moves by the rigid correction of the solved points it sees (Umeyama, before
+        -> after; at least cfg.global_ba_follow_points of them), so that it stays consistent with the points tracking
+        will match next, else with its spanning-tree parent's correction (ORB-SLAM2); in id order, so a
+        parent is placed before its children. The good points outside pt_ids then move with their
+        creating keyframe. Call under the map lock."""
+        m = self.map
+        pts = m.points
+        row = {int(p): r for r, p in enumerate(pt_ids.tolist())}
+        corr: dict[int, np.ndarray] = {}
+        for k in sorted(m.keyframes):
+            o = m.keyframes[k]
+            if k in solved or o.bad or o.segment != segment:
+                continue
+            seen = [row[p] for p in o.mp[o.mp >= 0].tolist() if p in row and not pts.bad[p]]
+            if len(seen) >= self.cfg.global_ba_follow_points:
+                R, t, _ = umeyama(P_before[seen], pts.pos[pt_ids[seen]], with_scale=False)
+                C = make_T(R, t)
+            elif o.parent is not None and o.parent in m.keyframes:
+                p = o.parent
+                C = corr.get(p, m.kf_pose(p) @ inv_T(before[p]))
+            else:
+                continue
+            corr[k] = C
+            o.T_wc = C @ before[k]
+        pid = pts.good_ids()
+        pid = pid[~np.isin(pid, pt_ids)]
+        if len(pid):
+            after = {k: m.kf_pose(k) for k in m.keyframes}
+            pts.pos[pid] = correct_points(pts.pos[pid], pts.first_kf[pid], before, after)
 
     def _cull_keyframes(self, kf: KeyFrame) -> None:
         """ORB-SLAM2 KeyFrameCulling: a covisible keyframe whose close points are >= cull_kf_redundant
