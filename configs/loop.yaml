@@ -10,6 +10,7 @@ consistency: 2              # a candidate must be consistent with the candidates
 min_loop_age: 10            # a candidate of the same map segment is at least this many keyframes older than the current one (tracking jumps are no loops)
 min_score_hops: 2           # candidates must beat the lowest score of the keyframes up to this many covisibility hops away (ORB-SLAM2: 1; sparser graph here)
 covis_neighbors: 10         # best covisible keyframes whose scores are accumulated per candidate (ORB-SLAM2: 10)
+max_drift: 0.5              # reject a loop whose correction exceeds this x the keyframe path between its keyframes (0 = off)
 common_ratio: 0.8           # candidates share more than this x the most shared words (ORB-SLAM2: 0.8)
 retain_ratio: 0.75          # candidate groups kept above this x the best accumulated score (ORB-SLAM2: 0.75)
 jump_check: false           # a new keyframe sharing no map point with its predecessor (tracking jumped: relocalised

@@ -12,6 +12,7 @@ from pseudo_rgbd.slam.frame import Frame
 from pseudo_rgbd.slam.keyframe import KeyFrame
 from pseudo_rgbd.slam.loop.config import LoopConfig
 from pseudo_rgbd.slam.loop.loop_closing import LoopCloser, Relocalizer
+from pseudo_rgbd.slam.loop.verification import VerifyResult
 from pseudo_rgbd.slam.loop.vocabulary import train_vocabulary
 from pseudo_rgbd.slam.map import Map
 from pseudo_rgbd.slam.orb_extractor import Features
@@ -272,3 +273,36 @@ def test_jump_into_the_old_map_is_joined(jump_check):
     ev = closer.events[0]
     assert ev.kind == "join" and (ev.kf_id, ev.cand_id) == (jump - 1, jump) and ev.n_inliers >= 50
     assert err_after < 0.05 * err_before + 0.01
+
+
+def test_a_loop_correcting_more_than_the_drift_budget_is_rejected():
+    """Perceptual aliasing / degenerate geometry: a verified 'loop' that would move the current keyframe
+    by more than max_drift x the keyframe path since the candidate is not corrected (KITTI 07, inline
+    mapping: frames 38 m apart measured 0.07 map units apart). Another map segment has no estimate."""
+    rng = np.random.default_rng(3)
+    vocab = train_vocabulary(rng.integers(0, 256, (600, 32), dtype=np.uint8), np.arange(600) // 60, k=10,
+                             levels=2, seed=0)
+    m = Map()
+    closer = LoopCloser(vocab, m, LoopConfig(max_drift=0.5), threaded=False)
+    kfs = []
+    for i in range(11):  # straight line, 0.1 m per keyframe: 1 m of path from keyframe 0 to 10
+        feats = Features(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros(0, np.float32),
+                         np.zeros((0, 32), np.uint8))
+        f = Frame(i, i, i / 10, CAM, feats, None, 40.0, 40.0, 0.05)
+        f.T_wc = make_T(np.eye(3), [0.0, 0.0, 0.1 * i])
+        kf = KeyFrame(m.new_kf_id(), f)
+        m.keyframes[kf.id] = kf
+        kfs.append(kf)
+    cand, cur = kfs[0], kfs[10]
+    z = np.zeros(0, np.int64)
+
+    def result(t):
+        return VerifyResult(True, make_T(np.eye(3), t), 100, 100, 100, z, z)
+
+    assert closer._plausible(cur, cand, result([0.0, 0.0, 1.0]))  # agrees with the estimate
+    assert closer._plausible(cur, cand, result([0.0, 0.1, 0.7]))  # 0.32 m of drift over 1 m: accepted
+    assert not closer._plausible(cur, cand, result([0.0, 0.0, 0.05]))  # "the same place": 0.95 m, rejected
+    cur.segment = 1  # a loop between segments is how a lost map is rejoined: any correction
+    assert closer._plausible(cur, cand, result([0.0, 0.0, 0.05]))
+    cur.segment = 0
+    assert LoopCloser(vocab, m, LoopConfig(max_drift=0.0), threaded=False)._plausible(cur, cand, result([0, 0, 0.05]))

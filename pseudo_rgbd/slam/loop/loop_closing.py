@@ -249,7 +249,7 @@ class LoopCloser:
                 size = (kf.camera.width, kf.camera.height)
                 K = kf.camera.K
             res = verify_loop(fc, fk, K, size, self.verify_params)
-            if res.ok:
+            if res.ok and self._plausible(kf, cand, res):
                 ev = self.correct(kf, cand, res)
                 if ev is not None:
                     self.checker.reset()
@@ -257,6 +257,23 @@ class LoopCloser:
                         self.after_correction(kf, self.epoch)
                     return ev
         return None
+
+    def _plausible(self, kf, cand, res: VerifyResult) -> bool:
+        """Within one map segment, the loop's correction (measured minus estimated position of kf in
+        cand's frame) must stay below max_drift x the keyframe path between them: drift accumulates
+        along the path, so a larger correction is an alias or a degenerate two-view geometry (measured
+        on KITTI 07 with inline mapping: frames 73 and 123, 38 m apart, seen as 0.07 map units apart
+        by the epipolar verification, a correction of 1.04 x the path). Other segments: no estimate."""
+        if self.cfg.max_drift <= 0 or kf.segment != cand.segment:
+            return True
+        m = self.map
+        with m.lock:
+            ids = sorted(k for k, o in m.keyframes.items()
+                         if cand.id <= k <= kf.id and not o.bad and o.segment == kf.segment)
+            P = np.array([m.keyframes[k].T_wc[:3, 3] for k in ids])
+            T_est = inv_T(cand.T_wc) @ kf.T_wc
+        path = float(np.linalg.norm(np.diff(P, axis=0), axis=1).sum()) if len(P) > 1 else 0.0
+        return float(np.linalg.norm(res.T_cand_cur[:3, 3] - T_est[:3, 3])) <= self.cfg.max_drift * path
 
     def _jump_check(self, kf, nodes) -> LoopEvent | None:
         """Verify kf against its predecessor when they share no map point; correct the predecessor's
