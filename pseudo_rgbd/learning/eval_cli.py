@@ -98,7 +98,8 @@ def evaluate_depth_model(model_dir, data_path, frames: str | None = None, max_de
     res = acc.result()
     res["n_skipped"] = int(acc.n_skipped + no_gt)
     res.update({"model": str(model_dir) if model_dir is not None else None, "data": str(data_path),
-                "frames": frames, "calib": None if calib is None else str(calib), "min_depth": min_depth, "max_depth": max_depth, "median_scaling": median_scaling,
+                "frames": frames, "calib": None if calib is None else str(calib), "min_depth": min_depth,
+                "max_depth": max_depth, "median_scaling": median_scaling,
                 "crop": crop or "none", "mask_dir": None if mask_dir is None else str(mask_dir),
                 "region": None if mask_dir is None else ("outside" if outside else "inside")})
     if json:

@@ -340,10 +340,9 @@ class LocalMapping:
         map under it, and its stale poses would tear its window away from the rest.
 
         propagate_segment (global BA, which runs for seconds while tracking goes on): the keyframes of
-        that segment created after the snapshot follow their spanning-tree parent's correction, and
-        the points outside the snapshot their creating keyframe's (ORB-SLAM2 RunGlobalBundleAdjustment);
-        without it they would stay where they were while their neighbours moved, a jump in the
-        trajectory where tracking switches to them."""
+        that segment created after the snapshot and the points outside it are moved along
+        (_propagate_correction, as ORB-SLAM2 RunGlobalBundleAdjustment); left behind, they are a jump
+        in the trajectory where tracking switches to them."""
         prob, order, pt_ids, obs_keys = snap
         pool = self._pool
         if pool is not None:
@@ -379,12 +378,12 @@ class LocalMapping:
     def _propagate_correction(self, before: dict[int, np.ndarray], solved: set[int], pt_ids: np.ndarray,
                               P_before: np.ndarray, segment: int) -> None:
         """After a BA wrote the poses of ``solved`` and the points pt_ids (``before``: every keyframe's
-        pose just before, P_before: those points' positions): each other keyframe of the segment (created
-        after the snapshot) moves by the rigid correction of the solved points it sees (Umeyama, before
-        -> after; at least cfg.global_ba_follow_points of them), so that it stays consistent with the points tracking
-        will match next, else with its spanning-tree parent's correction (ORB-SLAM2); in id order, so a
-        parent is placed before its children. The good points outside pt_ids then move with their
-        creating keyframe. Call under the map lock."""
+        pose just before, P_before: those points' positions): each other keyframe of the segment
+        (created after the snapshot) moves by the rigid correction of the solved points it sees
+        (Umeyama, before -> after; at least cfg.global_ba_follow_points of them), so that it stays
+        consistent with the points tracking matches next, else by its spanning-tree parent's
+        correction (ORB-SLAM2); in id order, so a parent is placed before its children. The good
+        points outside pt_ids then move with their creating keyframe. Call under the map lock."""
         m = self.map
         pts = m.points
         row = {int(p): r for r, p in enumerate(pt_ids.tolist())}

@@ -32,7 +32,7 @@ class LoopConfig:
     min_loop_age: int = 10  # candidates of the same map segment are at least this many keyframes older (0 = off)
     min_score_hops: int = 2  # lowest score over keyframes up to this many covisibility hops away (ORB-SLAM2: 1)
     covis_neighbors: int = 10  # best covisibles accumulated per candidate (ORB-SLAM2: 10)
-    max_drift: float = 0.5  # a loop in one segment may correct kf by at most this x the keyframe path since cand (0 = off)
+    max_drift: float = 0.5  # a same-segment loop corrects kf by at most this x the keyframe path since cand (0 = off)
     common_ratio: float = 0.8  # candidates share > this x the most shared words (ORB-SLAM2: 0.8)
     retain_ratio: float = 0.75  # groups kept above this x the best accumulated score (ORB-SLAM2: 0.75)
     jump_check: bool = False  # verify a keyframe sharing no point with its predecessor (tracking jumped) and join them
