@@ -357,14 +357,15 @@ class LocalMapping:
                 return False  # a loop was corrected meanwhile: this BA would undo it
             if n_global_ba is not None and n_global_ba != self.n_global_ba:
                 return False  # a global BA moved the map meanwhile
-            before = {k: m.kf_pose(k) for k in m.keyframes} if propagate_segment is not None else None
-            P_before = pts.pos[pt_ids].copy() if before is not None else None
+            is_global = propagate_segment is not None
+            if is_global:  # the state the correction is measured from
+                before, P_before = {k: m.kf_pose(k) for k in m.keyframes}, pts.pos[pt_ids].copy()
             for r, k in enumerate(order):
                 if not prob.fixed[r] and not m.keyframes[k].bad:
                     m.keyframes[k].T_wc = res.poses[r]
             alive = ~pts.bad[pt_ids]
             pts.pos[pt_ids[alive]] = res.points[alive]
-            if before is not None:
+            if is_global:
                 self._propagate_correction(before, set(order), pt_ids, P_before, propagate_segment)
                 self.n_global_ba += 1
             for o in np.flatnonzero(res.outlier).tolist():

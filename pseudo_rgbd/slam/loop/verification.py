@@ -389,6 +389,25 @@ def refine_by_reprojection(T_cand_cur: np.ndarray, X_cand: np.ndarray, uv_cur: n
     return inv_T(r.T_cw)
 
 
+def guided_search(cur: KeyframeFeatures, cand: KeyframeFeatures, ja: np.ndarray, jb: np.ndarray,
+                  T_cand_cur: np.ndarray, K: np.ndarray, image_size: tuple[int, int], params: VerifyParams,
+                  depth_test: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs ja -> jb plus those of a guided search (ORB-SLAM2 SearchByProjection): the candidate's
+    other points projected into the current frame by T_cand_cur, matched to the current keypoints not
+    yet paired that have 3D (with depth_test, also within match_by_projection's depth tolerance).
+    Returns (cur indices, cand indices)."""
+    free_a = np.ones(len(cur), bool)
+    free_a[ja] = False
+    Xb = cand.Xc.copy()
+    Xb[jb] = np.nan
+    w, h = image_size
+    ga, gb, _ = match_by_projection(inv_T(T_cand_cur), Xb, cand.desc, cur.uv, cur.desc, K, w, h,
+                                    params.guided_radius, params.guided_max_dist, free_a,
+                                    cur.Xc[:, 2] if depth_test else None)
+    ok3 = np.isfinite(cur.Xc[ga, 0])
+    return np.r_[ja, ga[ok3]], np.r_[jb, gb[ok3]]
+
+
 def verify_loop(cur: KeyframeFeatures, cand: KeyframeFeatures, K: np.ndarray, image_size: tuple[int, int],
                 params: VerifyParams | None = None) -> VerifyResult:
     """Is ``cand`` the same place as ``cur``? Estimates T_cand_cur from 3D-3D correspondences.
@@ -409,17 +428,7 @@ def verify_loop(cur: KeyframeFeatures, cand: KeyframeFeatures, K: np.ndarray, im
     n_ransac = fit.n_inliers
     T = fit.T
     # guided search: candidate points projected into the current frame, keeping the RANSAC inliers
-    w, h = image_size
-    fixed_a, fixed_b = ia[fit.inliers], ib[fit.inliers]
-    free_a = np.ones(len(cur), bool)
-    free_a[fixed_a] = False
-    Xb = cand.Xc.copy()
-    Xb[fixed_b] = np.nan
-    ga, gb, _ = match_by_projection(inv_T(T), Xb, cand.desc, cur.uv, cur.desc, K, w, h,
-                                    p.guided_radius, p.guided_max_dist, free_a, cur.Xc[:, 2])
-    ok3 = np.isfinite(cur.Xc[ga, 0])
-    all_a = np.r_[fixed_a, ga[ok3]]
-    all_b = np.r_[fixed_b, gb[ok3]]
+    all_a, all_b = guided_search(cur, cand, ia[fit.inliers], ib[fit.inliers], T, K, image_size, p, depth_test=True)
     res = _Residual(cur.Xc[all_a], cand.Xc[all_b], p.ransac, cur.uv[all_a], cand.uv[all_b], K)
     R, t, inl = _refit(res, T[:3, :3], T[:3, 3], p.ransac.refine_rounds)
     fit2 = _fit_result(res, R, t, inl)
@@ -495,16 +504,7 @@ def verify_epipolar(cur: KeyframeFeatures, cand: KeyframeFeatures, ia: np.ndarra
     ja, jb = ja[good], jb[good]
     if distinct_count(cur.uv[ja], p.distinct_cell) < p.min_ransac_inliers:
         return fail("epipolar-ba", n_epi)
-    # guided search: the candidate's other points projected into the current frame
-    free_a = np.ones(len(cur), bool)
-    free_a[ja] = False
-    Xb = cand.Xc.copy()
-    Xb[jb] = np.nan
-    w, h = image_size
-    ga, gb, _ = match_by_projection(inv_T(T), Xb, cand.desc, cur.uv, cur.desc, K, w, h, p.guided_radius,
-                                    p.guided_max_dist, free_a)
-    ok3 = np.isfinite(cur.Xc[ga, 0])
-    ja, jb = np.r_[ja, ga[ok3]], np.r_[jb, gb[ok3]]
+    ja, jb = guided_search(cur, cand, ja, jb, T, K, image_size, p, depth_test=False)
     T, good = refine_two_view(T, cur.Xc[ja], cand.Xc[jb], cur.uv[ja], cand.uv[jb], K, p.epipolar_depth_sigma)
     ja, jb = ja[good], jb[good]
     n_inl = distinct_count(cur.uv[ja], p.distinct_cell)
