@@ -4,7 +4,7 @@ Fig. 4.7): for pairs (t, t+k) of the training frames, the ground-truth relative 
 `before`; the ARN predicts R (T_src<-tgt) and rotation_warp turns the source into a virtual camera V with
 R_V<-tgt = R^T R_src<-tgt, whose angle is `after`.
 
-    .venv/bin/python tools/arn_residual.py runs/7scenes-v2/last.ckpt [--frames 0:800] [--step 4] [--json F]
+    .venv/bin/python tools/arn_residual.py runs/7scenes-v2-s2/last.ckpt [--frames 0:800] [--step 4] [--json F]
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Train, export and evaluate the shipped models one after the other (one training at a time: the CPU is small).
-#   tools/train_shipped_models.sh [NAME ...]      (default: 7scenes kitti synthetic; also 7scenes-v2 7scenes-v3
-#   after 7scenes; TEACHER=model.onnx for a real V3 teacher, else the stand-in)
+#   tools/train_shipped_models.sh [NAME ...]      (default: 7scenes kitti synthetic; also 7scenes-v2, and
+#   7scenes-v3 after 7scenes; TEACHER=model.onnx for a real V3 teacher, else the stand-in)
 # Each step resumes: rerunning after an interruption (even kill -9) continues from runs/NAME/last.ckpt, and a
 # finished run (time budget spent) only re-exports. Logs: runs/NAME/train.log, runs/NAME/metrics.jsonl.
 # Outputs: models/NAME/{depth.onnx,pose.onnx,model.json,weights.pt,train_config.yaml,metrics.jsonl}
@@ -15,18 +15,29 @@ names=("$@")
 [ ${#names[@]} -eq 0 ] && names=(7scenes kitti synthetic)
 for name in "${names[@]}"; do
   mkdir -p "runs/$name"
-  if [ "$name" = 7scenes-v2 ] || [ "$name" = 7scenes-v3 ]; then
-    # V2 / V3 = V1's stage 1 (runs/7scenes-stage1, kept by the 7scenes step) + a stage 2 with the V2 / V3 losses
-    # of the same budget as V1's stage 2 (85 minutes, at most its 3327 iterations): equal CPU for all three
+  if [ "$name" = 7scenes-v2 ]; then
+    # V2 throughout with V1's iteration budget: 4327 iterations from scratch (V1's stage 1), then 3327 more from
+    # those weights (V1's stage 2; a fresh ARN, the exported weights carry none)
+    echo "[$name] stage 1 from scratch -> runs/7scenes-v2-stage1 ($(date -u +%H:%M:%S))"
+    $PY -m pseudo_rgbd train --config configs/train/7scenes-v2.yaml train.out_dir=runs/7scenes-v2 \
+      train.max_iterations=4327 train.max_minutes=0 --export runs/7scenes-v2-stage1 >> "runs/$name/train.log" 2>&1
+    echo "[$name] stage 2 from runs/7scenes-v2-stage1 -> models/$name ($(date -u +%H:%M:%S))"
+    $PY -m pseudo_rgbd train --config configs/train/7scenes-v2.yaml train.init=runs/7scenes-v2-stage1 \
+      train.out_dir=runs/7scenes-v2-s2 train.max_iterations=3327 train.max_minutes=0 \
+      --export "models/$name" >> "runs/$name/train.log" 2>&1
+    du -sh "models/$name"
+    continue
+  fi
+  if [ "$name" = 7scenes-v3 ]; then
+    # V3 = V1's stage 1 (runs/7scenes-stage1, kept by the 7scenes step) + a stage 2 with the V3 losses
+    # of the same budget as V1's stage 2 (85 minutes, at most its 3327 iterations)
     [ -f runs/7scenes-stage1/weights.pt ] || { echo "[$name] needs runs/7scenes-stage1: run the 7scenes step first" >&2; exit 1; }
-    extra=()
     # V3's stage 2 at lr 1e-4 (the thesis' rate): at V1's 3e-4 its validation AbsRel rose from 0.161 to 0.213
     # between iterations 1750 and 2000 (session 5); at 1e-4 it ended at 0.179 on the held-out frames (session 6)
-    [ "$name" = 7scenes-v3 ] && extra=(v3.teacher="${TEACHER:-standin}" optim.lr=1.0e-4)
     echo "[$name] stage 2 from runs/7scenes-stage1 -> models/$name ($(date -u +%H:%M:%S))"
     $PY -m pseudo_rgbd train --config "configs/train/$name.yaml" train.init=runs/7scenes-stage1 \
-      train.out_dir="runs/$name-cont" train.max_minutes=85 train.max_iterations=3327 "${extra[@]}" \
-      --export "models/$name" >> "runs/$name/train.log" 2>&1
+      train.out_dir="runs/$name-cont" train.max_minutes=85 train.max_iterations=3327 \
+      v3.teacher="${TEACHER:-standin}" optim.lr=1.0e-4 --export "models/$name" >> "runs/$name/train.log" 2>&1
     du -sh "models/$name"
     continue
   fi
@@ -40,7 +51,7 @@ for name in "${names[@]}"; do
   echo $! > "runs/$name/pid"
   wait "$(cat "runs/$name/pid")"
   if [ "$name" = 7scenes ]; then
-    rm -rf runs/7scenes-stage1 && cp -r models/7scenes runs/7scenes-stage1  # the V2 / V3 stage 2 start here
+    rm -rf runs/7scenes-stage1 && cp -r models/7scenes runs/7scenes-stage1  # the V3 stage 2 starts here
     # stage 2 of the shipped model: 85 more minutes from the stage-1 weights (fresh Adam state); model.json
     # training.init / total_iterations and init_metrics.jsonl record stage 1
     mkdir -p runs/7scenes-cont

@@ -3,10 +3,11 @@
 # trained with the depth/pose nets, stored in last.ckpt ("arn") and not exported (training only).
 #   pseudo-rgbd train --config configs/train/7scenes-v2.yaml --export models/7scenes-v2
 # Keys not listed take configs/train/default.yaml.
-# Equal-budget recipe (tools/train_shipped_models.sh 7scenes 7scenes-v2): V1's stage 1 (configs/train/7scenes.yaml,
-# 70 minutes, kept as runs/7scenes-stage1), then this config with `train.init=runs/7scenes-stage1
-# train.max_minutes=85 train.max_iterations=3327` (V1's stage 2 budget). The committed models/7scenes-v2 is
-# still the from-scratch one (4327 iterations, V1's stage-1 budget; see its model.json).
+# Committed models/7scenes-v2 (tools/train_shipped_models.sh 7scenes-v2): V2 throughout, with V1's iteration
+# budget in two stages: this config from scratch with `train.max_iterations=4327 train.max_minutes=0` (V1's
+# stage 1), then `train.init=<that model> train.out_dir=runs/7scenes-v2-s2 train.max_iterations=3327
+# train.max_minutes=0` (V1's stage 2; fresh Adam state and a fresh ARN, as the exported weights carry no ARN).
+# 7654 iterations in all, as models/7scenes; see its model.json (training.init) and init_metrics.jsonl.
 # Alternative to the ARN (thesis §4.4, "DP"): pre-rectify pairs with
 #   pseudo-rgbd rectify $DATA/7scenes-redkitchen --frames 0:800 --out runs/rect7s
 # and train V1 on them: pseudo-rgbd train --config configs/train/7scenes.yaml data.kind=rectified \

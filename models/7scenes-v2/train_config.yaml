@@ -1,4 +1,4 @@
-# training config of this model (4327 iterations)
+# training config of this model (3327 iterations)
 data:  # Where the training snippets come from and how frames are prepared.
   kind: sequence  # sequence (any open_sequence input) | sc_depth_pl (training/<scene>/*.jpg) | synthetic | rectified (pseudo-rgbd rectify output)
   path: $DATA/7scenes-redkitchen  # video file, image folder, 7-Scenes/TUM/KITTI folder or sc_depth_pl root; leading $DATA = shared data
@@ -15,6 +15,7 @@ data:  # Where the training snippets come from and how frames are prepared.
   synth_frames: 120  # synthetic: frames per generated sequence
   synth_seeds: [1, 2, 3]  # synthetic: training seeds (demo uses 0)
   synth_val_seed: 100  # synthetic: seed of the validation sequence
+  synth_moving: 0  # synthetic: independently moving objects in every generated sequence
 augment:  # Augmentations applied identically to the 3 frames of a snippet; K follows the image.
   enabled: true  # master switch (validation never augments)
   scale_max: 1.15  # random up-scale in [1, scale_max] then random crop back to the training size
@@ -48,9 +49,9 @@ optim:  # Adam optimiser.
   batch_size: 4  # snippets per iteration per process
   grad_clip: 0.0  # clip the global gradient norm to this (0 = off)
 train:  # Loop length, budgets, logging, checkpointing, reproducibility.
-  out_dir: runs/7scenes-v2  # checkpoints, metrics.jsonl, previews/ go here
-  init: null  # start from these weights: a training checkpoint or a model folder with weights.pt
-  max_iterations: 4327  # stop after this many optimiser iterations
+  out_dir: runs/7scenes-v2-s2  # checkpoints, metrics.jsonl, previews/ go here
+  init: models/7scenes-v2  # start from these weights: a training checkpoint or a model folder with weights.pt
+  max_iterations: 3327  # stop after this many optimiser iterations
   max_minutes: 0.0  # stop gracefully after this much training wall time, summed over resumes (0 = off)
   ckpt_every: 100  # write last.ckpt every N iterations (and always at the end)
   val_every: 250  # validate every N iterations (and at the end); 0 = only at the end
@@ -87,6 +88,7 @@ v3:  # SC-DepthV3 settings (config section ``v3``; thesis §5.3, weights eq. 5.1
   rank_weight: 0.1  # delta: confident depth ranking loss L_CDR (DRR)
   ern_weight: 0.1  # epsilon: edge-aware relative normal loss L_ERN
   tau: 0.15  # ranking tolerance: pairs with 1/(1+tau) < p*_a/p*_b < 1+tau are ignored
+  rank_normalize: mean  # L_CDR on depth / its image mean (scale-invariant) | none (raw depth, as sc_depth_pl)
   dynamic_ratio: 0.2  # lowest fraction of M_s treated as dynamic
   global_ratio: 0.1  # random global pairs per image, as a fraction of H*W
   ern_anchors: 1000  # edge anchors per image and edge map (image edges, pseudo-normal edges)
