@@ -69,8 +69,8 @@ global_ba_follow_points: 20 # a keyframe made during a global BA moves with the 
 # ba_depth_sigma: local BA, network depth: sigma of the uR (depth) row = this x the level sigma. Predicted depth
 # is not consistent between keyframes (models/7scenes: per-keyframe scale spread p10-p90 5.8-7.8), and BA that
 # trusts it like a sensor bends the keyframes and trades rotation for translation. 7-Scenes 1000 frames,
-# models/7scenes, ATE Sim(3): 1 (ORB-SLAM2) 0.209 / 0.262 m, 10 0.09-0.21 m (16 runs), 30 0.090-0.130 m,
-# 100 0.061-0.075 m (5 runs; pan/tilt rotation gain 0.84 against 0.75 at 10), 300 0.061-0.084 m. At 100 the
+# models/7scenes, ATE Sim(3): 1 (ORB-SLAM2) 0.209 / 0.262 m, 10 0.084-0.205 m (8 runs), 30 0.090-0.130 m,
+# 100 0.061-0.075 m (5 runs; estimated/true rotation 0.84 against 0.75-0.78 at 10), 300 0.061-0.084 m. At 100 the
 # depth mostly fixes the scale and BA is nearly monocular. configs/slam/kitti.yaml keeps 10 (forward motion:
 # KITTI 07 at 100 measured 1.52 / 0.59 m against 0.49 / 0.53 m).
 ba_depth_sigma: 100.0
