@@ -35,3 +35,16 @@ def test_never_lost_and_never_recovered():
     assert (r["recovery_frames"], r["resumed_by"]) == (0, "never lost")
     r = bench_loop.recovery(_run(range(20, 60)), FRAMES, 20, 30)
     assert (r["recovery_frames"], r["resumed_by"]) == (None, None)
+
+
+def test_a_relocalisation_lost_again_at_once_is_no_recovery():
+    # relocalised at 30 and 32 but lost again right after; tracking holds from the new segment at 45
+    lost = [i for i in range(20, 45) if i not in (30, 32)]
+    r = bench_loop.recovery(_run(lost, reloc=[30, 32], starts=[45]), FRAMES, 20, 30)
+    assert (r["recovery_frames"], r["resumed_by"]) == (15, "new map segment")
+    # with hold 1 the first tracked frame counts, as before
+    r = bench_loop.recovery(_run(lost, reloc=[30, 32], starts=[45]), FRAMES, 20, 30, hold=1)
+    assert (r["recovery_frames"], r["resumed_by"]) == (0, "relocalisation")
+    # a held relocalisation near the end of the run counts even with fewer than hold frames left
+    r = bench_loop.recovery(_run(range(20, 57), reloc=[57]), FRAMES, 20, 30)
+    assert (r["recovery_frames"], r["resumed_by"]) == (27, "relocalisation")

@@ -19,8 +19,9 @@ Cases and goals:
 - kitti07 (frames 0:160, models/kitti) and street (synthetic street, sensor depth,
   configs/slam/kitti.yaml): loops == 0.
 - 7s-black / 7s-freeze / 7s-drop: 7-Scenes, models/7scenes, with black:400:430, freeze:400:430,
-  drop:400:500. Recovery = processed frames with index >= STOP (the first unperturbed frame) that are
-  lost before the first tracked one (0 when tracking resumes at STOP); goal <= 10, tracking resumed by
+  drop:400:500. Recovery = processed frames with index >= STOP (the first unperturbed frame) before the
+  first one from which tracking holds for RECOVERY_HOLD frames (0 when it resumes at STOP and holds);
+  goal <= 10, tracking resumed by
   relocalisation or never lost (resumed_by: the last of run.json stats relocalized_frames /
   segment_starts from START to that frame; "new map segment" misses the goal), and ATE Sim(3) over the
   tracked frames (not in lost_frames) <= 0.10 m.
@@ -50,6 +51,7 @@ ROOM_SEED = 3  # synthetic room: seed (!= 0, the seed the tests use)
 STREET_FRAMES = 300  # synthetic street: frames (no revisit)
 STREET_SEED = 1
 RECOVERY_GOAL = 10  # frames after the perturbation until tracking is back (issue 5)
+RECOVERY_HOLD = 5  # ... and holds for this many frames (a relocalisation lost again at once is no recovery)
 ROBUST_ATE_GOAL = 0.10  # m, ATE Sim(3) on tracked frames of the perturbed runs (issue 5)
 DRIFT_GOAL = 5.0  # drift(no loop) / drift(loop) (issue 5)
 
@@ -164,20 +166,20 @@ def end_to_start_drift(ref, est) -> dict:
             "gt_first_last_m": float(np.linalg.norm(G[:3, 3])), "path_m": path, "ate_sim3": a["rmse"]}
 
 
-def recovery(run: dict, frames: dict, start: int, stop: int) -> dict:
-    """Frames lost from the end of the perturbation (index >= stop) until the first tracked one, and how
-    tracking resumed: "never lost" (no lost frame from start on), "relocalisation" or "new map segment"
-    (the last of run.json stats relocalized_frames / segment_starts between start and that frame)."""
+def recovery(run: dict, frames: dict, start: int, stop: int, hold: int | None = None) -> dict:
+    """Processed frames from the end of the perturbation (index >= stop) until the first one from which
+    tracking holds for ``hold`` frames (RECOVERY_HOLD; fewer at the end of the run), and how tracking resumed:
+    "never lost" (no lost frame from start on), "relocalisation" or "new map segment" (the last of run.json
+    stats relocalized_frames / segment_starts between start and that frame). A relocalisation that is lost
+    again within ``hold`` frames is no recovery."""
+    hold = RECOVERY_HOLD if hold is None else hold
     lost = set(run["lost_frames"])
     after = [i for i in frames["index"] if i >= stop]
-    n, first = 0, None
-    for i in after:
-        if i not in lost:
-            first = i
+    n, first = None, None  # None: never recovered
+    for k, i in enumerate(after):
+        if not any(j in lost for j in after[k:k + hold]):
+            n, first = k, i
             break
-        n += 1
-    else:
-        n = None  # never recovered
     lost_after = sorted(i for i in lost if i >= stop)
     st = run.get("stats", {})
     end = first if first is not None else np.inf
