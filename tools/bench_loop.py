@@ -21,10 +21,9 @@ Cases and goals:
 - 7s-black / 7s-freeze / 7s-drop: 7-Scenes, models/7scenes, with black:400:430, freeze:400:430,
   drop:400:500. Recovery = processed frames with index >= STOP (the first unperturbed frame) before the
   first one from which tracking holds for RECOVERY_HOLD frames (0 when it resumes at STOP and holds);
-  goal <= 10, tracking resumed by
-  relocalisation or never lost (resumed_by: the last of run.json stats relocalized_frames /
-  segment_starts from START to that frame; "new map segment" misses the goal), and ATE Sim(3) over the
-  tracked frames (not in lost_frames) <= 0.10 m.
+  goal <= 10, tracking resumed by relocalisation or never lost (resumed_by: the last of run.json stats
+  relocalized_frames / segment_starts from START to that frame; "new map segment" misses the goal), and
+  ATE Sim(3) over the tracked frames (not in lost_frames) <= 0.10 m.
 --set KEY=VALUE ... adds `run --set` overrides to every case (SLAM keys, loop.KEY for configs/loop.yaml).
 Prints a table and writes OUT/summary.json.
 """
