@@ -71,7 +71,8 @@ global_ba_follow_points: 20 # a keyframe made during a global BA moves with the 
 # ba_depth_sigma: local BA, network depth: sigma of the uR (depth) row = this x the level sigma. Predicted depth
 # is not consistent between keyframes (models/7scenes: per-keyframe scale spread p10-p90 5.8-7.8), and BA that
 # trusts it like a sensor bends the keyframes: 10 measured ATE 0.209 -> 0.120 m (Sim(3), 7-Scenes 1000 frames,
-# models/7scenes) and 0.357 -> 0.135 m (demo room, models/synthetic) against 1 (ORB-SLAM2).
+# models/7scenes) and 0.357 -> 0.135 m (demo room, models/synthetic) against 1 (ORB-SLAM2). KITTI keeps 10
+# (tum.yaml has 100): KITTI 07 frames 0-159, models/kitti, measured 0.49 / 0.53 m at 10, 1.52 / 0.59 m at 100.
 ba_depth_sigma: 10.0
 sensor_ba_depth_sigma: 1.0 # the same with --depth sensor (metric depth: trusted as ORB-SLAM2 RGB-D)
 fuse_neighbors: 10         # covisible keyframes fused with a new keyframe (duplicates merged, 0 = off)

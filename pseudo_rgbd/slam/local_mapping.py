@@ -19,9 +19,9 @@ import numpy as np
 from ..geometry.transforms import inv_T, make_T, umeyama
 from .config import SlamConfig
 from .keyframe import KeyFrame
+from .loop.pose_graph import correct_points
 from .map import Map
 from .matcher import KeypointGrid, MatchQuery, search_by_projection
-from .loop.pose_graph import correct_points
 from .optimizer import BAProblem, BAResult, Intrinsics, local_bundle_adjustment
 
 
@@ -399,7 +399,7 @@ class LocalMapping:
                 C = make_T(R, t)
             elif o.parent is not None and o.parent in m.keyframes:
                 p = o.parent
-                C = corr.get(p, m.kf_pose(p) @ inv_T(before[p]))
+                C = corr[p] if p in corr else m.kf_pose(p) @ inv_T(before[p])
             else:
                 continue
             corr[k] = C
