@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from pseudo_rgbd.slam.config import SlamConfig
 from pseudo_rgbd.slam.frame import edge_masked_depth
@@ -48,3 +49,23 @@ def test_run_set_routes_loop_keys_to_the_loop_config(tmp_path):
     assert loop.min_keyframes == 25
     with pytest.raises(ConfigError, match="no_such_key"):
         _configs(default_config_path("tum"), argparse.Namespace(set=["loop.no_such_key=1"], loop_config=None))
+
+
+def test_frame_rescale_depth_updates_close_flags_and_right_coordinates():
+    from pseudo_rgbd.camera import Camera
+    from pseudo_rgbd.slam.frame import Frame
+    from pseudo_rgbd.slam.orb_extractor import Features
+
+    uv = np.array([[10.0, 10.0], [20.0, 20.0], [30.0, 30.0]])
+    feats = Features(uv=uv, uv_un=uv, octave=np.zeros(3, int), angle=np.zeros(3), desc=np.zeros((3, 32), np.uint8))
+    depth = np.full((40, 40), 2.0, np.float32)
+    depth[20, 20] = 3.5  # close at scale 1, far after x1.2 (th_depth 4)
+    depth[30, 30] = 0.0  # no depth stays no depth
+    cam = Camera(fx=100.0, fy=100.0, cx=20.0, cy=20.0, width=40, height=40)
+    f = Frame(0, 0, 0.0, cam, feats, depth, bf=10.0, th_depth_m=4.0, min_depth=0.1)
+    assert f.close.tolist() == [True, True, False]
+    f.rescale_depth(1.2)
+    np.testing.assert_allclose(f.depth_kp, [2.4, 4.2, 0.0], rtol=1e-6)
+    assert f.close.tolist() == [True, False, False]
+    assert f.ur[0] == pytest.approx(10.0 - 10.0 / 2.4) and np.isnan(f.ur[1]) and np.isnan(f.ur[2])
+    assert f.depth_map[20, 20] == pytest.approx(4.2) and depth[20, 20] == 3.5  # the input array is not changed

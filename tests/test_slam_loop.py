@@ -120,3 +120,46 @@ def test_relocalisation_refinement_ignores_disagreeing_depth():
     T, inl = Tracker._refine(tr, f)(T0, Xw, np.arange(n))
     assert inl.all()
     np.testing.assert_allclose(T, T_cw, atol=1e-6)
+
+
+SHRINK = 0.7  # the depth source's scale change over the blackout
+
+
+def _path_length(P: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(P, axis=0), axis=1).sum())
+
+
+def test_relocalisation_rescales_drifted_network_depth():
+    """Network depth drifts in scale: after BLACK the (network-like) depth is SHRINK x the truth. The
+    relocalised frame measures the map/depth ratio at its inliers (depth_gain ~ 1/SHRINK) and scales the
+    depth of every later frame by it, so the path after the blackout keeps the map's scale; with
+    reloc_depth_rescale off the gain stays 1 and the path after the blackout shrinks."""
+    seq = synth.generate("room", 240, 320, 240).select("0:240:2")
+    frames = list(seq)
+    fr = [dataclasses.replace(fd, image=np.zeros_like(fd.image)) if BLACK[0] <= k < BLACK[1] else fd
+          for k, fd in enumerate(frames)][:80]
+    first = frames[BLACK[1]].index
+
+    class Shrunk(SensorDepth):
+        name = "net"  # treated as network depth (sensor depth is never rescaled)
+
+        def __call__(self, fd, size):
+            d = super().__call__(fd, size)
+            return d * np.float32(SHRINK) if fd.index >= first else d
+
+    G = seq.gt_poses()[:80, :3, 3]
+    out = {}
+    for on in (True, False):
+        cfg = SlamConfig.from_yaml(default_config_path("tum")).replace(local_mapping_thread=False,
+                                                                       reloc_depth_rescale=on)
+        r = System(seq.camera, cfg, Shrunk(), loop_closing=False).run(fr, progress=False, prefetch=0)
+        assert r.stats["relocalized_frames"] == [first] and r.stats["segments"] == 1
+        assert r.tracked[BLACK[1]:].all()
+        ratio = _path_length(r.poses[BLACK[1]:, :3, 3]) / _path_length(G[BLACK[1]:])
+        out[on] = (r.stats["depth_gain"], ratio)
+    gain, ratio = out[True]
+    assert gain == pytest.approx(1 / SHRINK, rel=0.02)
+    assert ratio == pytest.approx(1.0, abs=0.02)
+    gain_off, ratio_off = out[False]
+    assert gain_off == 1.0
+    assert abs(ratio_off - 1) > 2 * abs(ratio - 1)

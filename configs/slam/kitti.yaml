@@ -45,6 +45,11 @@ pose_opt_iters: 10         # Gauss-Newton iterations per round
 min_matches_last: 20       # fewer last-frame matches: retry with a 2x window
 min_inliers: 30            # fewer map-point inliers after the local map: frame is lost
 view_cos_min: 0.5          # map points seen within 60 deg of their mean viewing direction
+# reloc_depth_rescale: network depth only. Predicted depth drifts in scale with the view, and after a gap the
+# map and the frame disagree (7-Scenes after 30 black frames: map/predicted depth 1.20-1.35 at the relocalisation
+# inliers), so the depth residuals of tracking reject nearly every match. On: the relocalised frame's depth is
+# scaled by that median ratio and later frames by the same gain (run.json stats depth_gain).
+reloc_depth_rescale: true
 local_kf_neighbors: 10     # covisible neighbours added per local keyframe
 max_local_keyframes: 40    # size of the local map of tracking (keyframes)
 

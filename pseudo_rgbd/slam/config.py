@@ -49,6 +49,7 @@ class SlamConfig:
     min_matches_last: int = 20  # fewer matches from the last frame: widen the window x2 and retry
     min_inliers: int = 30  # tracking-quality test: fewer inliers after the local map = lost
     view_cos_min: float = 0.5  # map point seen at most 60 deg off its mean viewing direction
+    reloc_depth_rescale: bool = True  # network depth: a relocalised frame's depth is scaled to the map (median ratio at its inliers), and later frames by the same gain (off for sensor depth)
     local_kf_neighbors: int = 10  # covisible neighbours added per local keyframe
     max_local_keyframes: int = 40  # keyframes forming the local map of tracking
     # --- keyframes

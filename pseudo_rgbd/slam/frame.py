@@ -59,15 +59,27 @@ class Frame:
             d[~np.isfinite(d) | (d < min_depth)] = 0.0
         else:
             d = np.zeros(n)
-        self.depth_kp = d
-        self.close = (d > 0) & (d <= th_depth_m)
-        self.ur = np.where(self.close, self.uv[:, 0] - bf / np.where(d > 0, d, 1.0), np.nan)
+        self.th_depth_m = th_depth_m
+        self._set_depth(d)
         self.mp = np.full(n, -1, np.int64)
         self.outlier = np.zeros(n, bool)
         self.T_wc: np.ndarray | None = None
         self._grid: KeypointGrid | None = None
         self.ref_kf: int | None = None
         self.tracked = False
+
+    def _set_depth(self, d: np.ndarray) -> None:
+        """Keypoint depths (N,) and what follows from them: close flags and virtual right coordinates."""
+        self.depth_kp = d
+        self.close = (d > 0) & (d <= self.th_depth_m)
+        self.ur = np.where(self.close, self.uv[:, 0] - self.bf / np.where(d > 0, d, 1.0), np.nan)
+
+    def rescale_depth(self, s: float) -> None:
+        """Multiply the frame's depth (keypoints and the whole map) by s, e.g. to the map's scale after a
+        relocalisation; close flags and uR follow."""
+        self._set_depth(self.depth_kp * s)
+        if self.depth_map is not None:
+            self.depth_map = self.depth_map * np.float32(s)
 
     def __len__(self) -> int:
         return len(self.uv)

@@ -145,8 +145,8 @@ class System:
         # bf is given at the native resolution; it scales with fx. Sensor depth may use its own bf.
         sensor = getattr(depth_source, "name", "") == "sensor"
         bf = cfg.sensor_bf if (sensor and cfg.sensor_bf > 0) else cfg.bf
-        if sensor:  # metric sensor depth: its own trust in local BA
-            cfg = cfg.replace(ba_depth_sigma=cfg.sensor_ba_depth_sigma)
+        if sensor:  # metric sensor depth: its own trust in local BA, and no rescaling
+            cfg = cfg.replace(ba_depth_sigma=cfg.sensor_ba_depth_sigma, reloc_depth_rescale=False)
             self.cfg = cfg
         self.bf = bf * self.sx
         self.th_depth_m = cfg.th_depth * bf / camera.fx  # ThDepth * b: depth units
@@ -229,8 +229,16 @@ class System:
         t = time.perf_counter()
         tr = self.tracker
         last = tr.last
-        f = Frame(self._n, fd.index, fd.timestamp, self.cam, prep.feats, prep.depth, self.bf, self.th_depth_m,
-                  cfg.min_depth, prep.image, kp_depth_map=prep.depth_kp)
+        g = tr.depth_gain  # network depth -> map units (relocalisation rescaling; 1 otherwise)
+        D, D_kp, T_rel = prep.depth, prep.depth_kp, prep.T_rel
+        if g != 1.0:
+            D = D * np.float32(g) if D is not None else None
+            D_kp = D_kp * np.float32(g) if D_kp is not None else None
+            if T_rel is not None:
+                T_rel = T_rel.copy()
+                T_rel[:3, 3] *= g
+        f = Frame(self._n, fd.index, fd.timestamp, self.cam, prep.feats, D, self.bf, self.th_depth_m,
+                  cfg.min_depth, prep.image, kp_depth_map=D_kp)
         # the whole frame sees one map: BA write-backs and loop corrections wait (ORB-SLAM2 mMutexMapUpdate)
         with self.map.update_lock:
             if last is not None:
@@ -238,7 +246,7 @@ class System:
                 rec = self.records[-1]
                 with self.map.lock:
                     last.T_wc = self.map.kf_pose(rec.ref_kf) @ rec.T_ref_c
-                T_rel = prep.T_rel if prep.T_rel is not None else self.motion.relative(None, None)
+                T_rel = T_rel if T_rel is not None else self.motion.relative(None, None)
                 T_pred = rigid(last.T_wc @ T_rel)
             else:
                 T_pred = fd.pose_gt.copy() if (fd.pose_gt is not None and cfg.init_from_gt) else np.eye(4)
@@ -405,7 +413,8 @@ class System:
                                     "wall_s": round(float(e.wall_s), 3)} for e in self.closer.events],
                    "reloc_tries": self.relocalizer.n_tries,
                    "loop_error": repr(self.closer.error) if self.closer.error is not None else None,
-                   "tracking_size": list(self.size), "bf": self.bf, "th_depth": self.th_depth_m},
+                   "tracking_size": list(self.size), "bf": self.bf, "th_depth": self.th_depth_m,
+                   "depth_gain": round(self.tracker.depth_gain, 6)},
         )
         self._finished = res
         for o in self.observers:

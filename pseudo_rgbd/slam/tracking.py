@@ -59,6 +59,9 @@ class Tracker:
         self.n_relocalized = 0  # successful relocalisations (pose + local map tracked)
         self.local_kfs: list[KeyFrame] = []
         self.n_frames_lost_since_kf = 0
+        # network depth x this = map units; changed by relocalisation when cfg.reloc_depth_rescale (System
+        # applies it to each new frame's depth and pose-net translation)
+        self.depth_gain = 1.0
 
     # ----------------------------------------------------------------------------------------- helpers
     def _project(self, T_cw: np.ndarray, Xw: np.ndarray):
@@ -109,6 +112,9 @@ class Tracker:
             self.ref_kf = kf
         T_keep = f.T_wc.copy()
         f.T_wc = r.T_wc.copy()
+        gain = self._map_depth_ratio(f, r.T_wc, r.kp_idx, r.Xw) if self.cfg.reloc_depth_rescale else 1.0
+        if gain != 1.0:
+            f.rescale_depth(gain)
         f.mp[:] = -1
         Xw_match = np.full((len(f), 3), np.nan)
         f.mp[r.kp_idx] = r.point_ids
@@ -117,9 +123,26 @@ class Tracker:
         if n_inl < self.cfg.min_inliers:
             f.T_wc = T_keep
             f.mp[:] = -1
+            if gain != 1.0:
+                f.rescale_depth(1.0 / gain)
             return 0
+        self.depth_gain *= gain
         self._last_Xw = Xw_match
         return n_inl
+
+    @staticmethod
+    def _map_depth_ratio(f: Frame, T_wc: np.ndarray, kp_idx: np.ndarray, Xw: np.ndarray, min_points: int = 10) -> float:
+        """Median of (z of the map point in camera f) / (f's depth) over the keypoints kp_idx matched to world
+        points Xw at pose T_wc: the factor that brings f's depth to the map's scale (1 with < min_points)."""
+        d = f.depth_kp[kp_idx]
+        ok = d > 0
+        if ok.sum() < min_points:
+            return 1.0
+        T_cw = inv_T(T_wc)
+        z = Xw[ok] @ T_cw[2, :3] + T_cw[2, 3]
+        ratio = z / d[ok]
+        ratio = ratio[ratio > 0]
+        return float(np.median(ratio)) if len(ratio) >= min_points else 1.0
 
     # ----------------------------------------------------------------------------------------- init
     def initialise(self, f: Frame, T_wc: np.ndarray) -> KeyFrame:
