@@ -99,25 +99,28 @@ class Camera:
 
     def _splat_depth(self, depth: np.ndarray) -> np.ndarray:
         dfx, dfy, dcx, dcy = self.depth_K
-        tx, ty, tz = self.depth_t
-        v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
-        z = depth[v, u].astype(np.float64)
-        x = (u - dcx) / dfx * z + tx
-        y = (v - dcy) / dfy * z + ty
-        z = z + tz
-        front = z > 1e-6
-        x, y, z = x[front], y[front], z[front]
-        uc = np.rint(self.fx * x / z + self.cx).astype(np.int64)
-        vc = np.rint(self.fy * y / z + self.cy).astype(np.int64)
-        ok = (uc >= 0) & (uc < self.width) & (vc >= 0) & (vc < self.height)
-        uc, vc, z = uc[ok], vc[ok], z[ok]
+        tx, ty, tz = (np.float32(x) for x in self.depth_t)
+        hd, wd = depth.shape
+        flat = depth.ravel()
+        idx = np.flatnonzero((flat > 0) & (flat < np.inf))
+        z = flat[idx].astype(np.float32)
+        ray_x = ((np.arange(wd, dtype=np.float32) - np.float32(dcx)) / np.float32(dfx))[idx % wd]
+        ray_y = ((np.arange(hd, dtype=np.float32) - np.float32(dcy)) / np.float32(dfy))[idx // wd]
+        zc = z + tz
+        front = zc > 1e-6
+        inv = np.float32(1.0) / np.where(front, zc, np.float32(1.0))
+        uc = np.rint(np.float32(self.fx) * (ray_x * z + tx) * inv + np.float32(self.cx))
+        vc = np.rint(np.float32(self.fy) * (ray_y * z + ty) * inv + np.float32(self.cy))
+        ok = front & (uc >= 0) & (uc < self.width) & (vc >= 0) & (vc < self.height)
+        lin = vc[ok].astype(np.int64) * self.width + uc[ok].astype(np.int64)
+        zc = zc[ok]
         # far first, so the nearest depth of a pixel is written last; the order by millimetre (uint16: numpy's
         # radix sort, 10x faster than sorting floats) is exact to 1 mm; depths beyond 65 m tie
-        key = (65535 - np.minimum(np.rint(z * 1000.0), 65535)).astype(np.uint16)
+        key = (65535 - np.minimum(np.rint(zc * 1000.0), 65535)).astype(np.uint16)
         order = np.argsort(key, kind="stable")
-        out = np.zeros((self.height, self.width), dtype=depth.dtype)
-        out[vc[order], uc[order]] = z[order]
-        return out
+        out = np.zeros(self.height * self.width, dtype=depth.dtype)
+        out[lin[order]] = zc[order]
+        return out.reshape(self.height, self.width)
 
     def cropped(self, x0: int, y0: int, width: int, height: int) -> "Camera":
         """The same camera for the crop [x0, x0+width) x [y0, y0+height)."""
