@@ -260,6 +260,28 @@ def test_standin_teacher_monotonic_but_numerically_wrong(room):
     assert not np.array_equal(pd, teacher.predict(FrameData(6, 0.0, img, depth)))
 
 
+def test_standin_smooth_noise_keeps_the_normals_of_a_plane():
+    """noise_length: the stand-in's noise is a smooth field, so the normals of a tilted plane survive it (a real
+    network's errors are low-frequency); the same noise drawn per pixel leaves no usable normal. Scale only (no
+    shift, no blur), so the exact normal is the plane's."""
+    Hs, Ws = 128, 160
+    K = K_of(Ws, Hs)
+    n = np.array([0.3, -0.4, -1.0])
+    n /= np.linalg.norm(n)
+    depth = _plane_depth(n, np.array([0.0, 0.0, 3.0]), K, Hs, Ws).astype(np.float32)
+
+    def median_angle(**kw):
+        pd = StandInTeacher(seed=2, shift_range=(0.0, 0.0), blur_sigma=0.0, **kw).from_depth(depth, 0)
+        nrm = depth_to_normals(_t(pd).double(), torch.tensor(K)).numpy()[0][:, 1:-1, 1:-1].reshape(3, -1)
+        return float(np.degrees(np.median(np.arccos(np.clip(n @ nrm, -1, 1))))), pd
+
+    smooth, pd = median_angle(noise=0.03, noise_length=160.0)
+    white, _ = median_angle(noise=0.03)
+    assert smooth < 15.0 and white > 50.0  # measured 9.0 and 69.9 deg
+    s = np.median(depth) / np.median(pd)
+    assert np.abs(pd * s / depth - 1).max() > 0.02  # still numerically noisy
+
+
 def test_standin_teacher_on_real_kinect_depth(sevenscenes_dir):
     from pseudo_rgbd.io.sequences import open_sequence
 

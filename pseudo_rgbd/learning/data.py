@@ -574,7 +574,7 @@ def build_data(cfg: TrainConfig, rank: int = 0) -> TrainData:
 class TeacherFactory:
     """The v3 teacher of each training sequence, built once from ``v3.teacher`` (teacher.make_teacher).
 
-    ``standin`` -> StandInTeacher(seed = train.seed) (needs sensor depth; tests/measurements only);
+    ``standin`` -> StandInTeacher(seed = train.seed, noise_length = v3.standin_noise_length) (needs sensor depth; tests/measurements only);
     a folder -> FolderTeacher (for data.kind sc_depth_pl, FOLDER/<scene> when that subfolder exists);
     a file -> OnnxTeacher (one session for all sequences, train.num_threads threads).
     """
@@ -586,6 +586,7 @@ class TeacherFactory:
                               "model .onnx, a folder of per-frame maps (.npy / 16-bit .png), or standin (tests only)")
         self.output = cfg.v3.teacher_output
         self.seed = cfg.train.seed
+        self.standin_noise_length = cfg.v3.standin_noise_length
         self.threads = max(1, cfg.train.num_threads)
         self._cache = {}
 
@@ -598,7 +599,7 @@ class TeacherFactory:
             key = scene
         if key not in self._cache:
             if self.spec == "standin":
-                t = make_teacher(self.spec, seed=self.seed)
+                t = make_teacher(self.spec, seed=self.seed, noise_length=self.standin_noise_length)
             elif p.is_dir():
                 t = make_teacher(str(p / key) if key else self.spec, self.output)
             else:

@@ -203,14 +203,18 @@ class StandInTeacher(Teacher):
     inverse depth q = 1/D is mapped to s*q + c*median(q) with s ~ U(scale_range), c ~ U(shift_range) (a
     monotonic scale-and-shift, as the affine-invariant outputs of MiDaS/LeReS-like models), Gaussian blur of
     ``blur_sigma`` px (at 640 px width), multiplicative log-normal noise of std ``noise``; returned as depth.
+    ``noise_length`` (px at 640 px width): the noise is a smooth field varying over about this distance, as the
+    low-frequency errors of a real network; 0 = independent per pixel, which leaves no usable surface normal
+    (7-Scenes: median 27 deg from the sensor depth's normals with 3 % per-pixel noise, against 9.5 deg without).
     Ordinal relations of the sensor depth survive except where blur/noise flip near-equal pairs; values do not.
     """
 
     def __init__(self, seed: int = 0, scale_range=(0.5, 2.0), shift_range=(0.3, 1.0), blur_sigma: float = 2.0,
-                 noise: float = 0.03):
+                 noise: float = 0.03, noise_length: float = 0.0):
         self.seed = int(seed)
         self.scale_range, self.shift_range = tuple(scale_range), tuple(shift_range)
         self.blur_sigma, self.noise = float(blur_sigma), float(noise)
+        self.noise_length = float(noise_length)
         self.name = "standin"
 
     def from_depth(self, depth: np.ndarray, index: int = 0) -> np.ndarray:
@@ -228,7 +232,14 @@ class StandInTeacher(Teacher):
             sigma = self.blur_sigma * d.shape[1] / 640.0
             q = cv2.GaussianBlur(q, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_REPLICATE)
         if self.noise > 0:
-            q = q * np.exp(rng.normal(0.0, self.noise, q.shape))
+            h, w = q.shape
+            if self.noise_length > 0:  # white noise on a coarse grid, bicubically upsampled: a smooth field
+                step = max(self.noise_length * w / 640.0, 1.0)
+                coarse = rng.normal(0.0, self.noise, (int(np.ceil(h / step)) + 1, int(np.ceil(w / step)) + 1))
+                field = cv2.resize(coarse, (w, h), interpolation=cv2.INTER_CUBIC)
+            else:
+                field = rng.normal(0.0, self.noise, q.shape)
+            q = q * np.exp(field)
         return to_depth_like(q, "inverse_depth")
 
     def predict(self, frame: FrameData) -> np.ndarray:

@@ -46,6 +46,7 @@ class V3Config:
 
     teacher: str = ""  # pseudo-depth source: model.onnx | folder of .npy/16-bit .png | standin (tests/measurements)
     teacher_output: str = "inverse_depth"  # what the teacher outputs: depth | inverse_depth (MiDaS/DPT-like)
+    standin_noise_length: float = 0.0  # teacher standin only: its noise varies over this many px at 640 wide (0 = per pixel)
     normal_weight: float = 0.1  # gamma: normal matching loss L_N (replaces the smoothness loss)
     rank_weight: float = 0.1  # delta: confident depth ranking loss L_CDR (DRR)
     ern_weight: float = 0.1  # epsilon: edge-aware relative normal loss L_ERN
