@@ -87,6 +87,7 @@ v2:  # ARN network and loss settings (config section ``v2``; thesis §4.5, weigh
 v3:  # SC-DepthV3 settings (config section ``v3``; thesis §5.3, weights eq. 5.13).
   teacher: ''  # pseudo-depth source: model.onnx | folder of .npy/16-bit .png | standin (tests/measurements)
   teacher_output: inverse_depth  # what the teacher outputs: depth | inverse_depth (MiDaS/DPT-like)
+  standin_noise_length: 0.0  # teacher standin only: its noise varies over this many px at 640 wide (0 = per pixel)
   normal_weight: 0.1  # gamma: normal matching loss L_N (replaces the smoothness loss)
   rank_weight: 0.1  # delta: confident depth ranking loss L_CDR (DRR)
   ern_weight: 0.1  # epsilon: edge-aware relative normal loss L_ERN
