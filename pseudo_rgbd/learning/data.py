@@ -574,7 +574,8 @@ def build_data(cfg: TrainConfig, rank: int = 0) -> TrainData:
 class TeacherFactory:
     """The v3 teacher of each training sequence, built once from ``v3.teacher`` (teacher.make_teacher).
 
-    ``standin`` -> StandInTeacher(seed = train.seed, noise_length = v3.standin_noise_length) (needs sensor depth; tests/measurements only);
+    ``standin`` -> StandInTeacher(seed = train.seed, noise_length = v3.standin_noise_length) (needs sensor
+    depth; tests/measurements only);
     a folder -> FolderTeacher (for data.kind sc_depth_pl, FOLDER/<scene> when that subfolder exists);
     a file -> OnnxTeacher (one session for all sequences, train.num_threads threads).
     """

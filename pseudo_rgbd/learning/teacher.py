@@ -205,7 +205,8 @@ class StandInTeacher(Teacher):
     ``blur_sigma`` px (at 640 px width), multiplicative log-normal noise of std ``noise``; returned as depth.
     ``noise_length`` (px at 640 px width): the noise is a smooth field varying over about this distance, as the
     low-frequency errors of a real network; 0 = independent per pixel, which leaves no usable surface normal
-    (7-Scenes: median 27 deg from the sensor depth's normals with 3 % per-pixel noise, against 9.5 deg without).
+    (7-Scenes at 160x128, median angle to the sensor depth's normals: 31.5 deg with 3 % per-pixel noise, 12 deg
+    with noise_length 160, 9.5 deg without noise).
     Ordinal relations of the sensor depth survive except where blur/noise flip near-equal pairs; values do not.
     """
 
