@@ -135,14 +135,10 @@ class Tracker:
         """Median of (z of the map point in camera f) / (f's depth) over the keypoints kp_idx matched to world
         points Xw at pose T_wc: the factor that brings f's depth to the map's scale (1 with < min_points)."""
         d = f.depth_kp[kp_idx]
-        ok = d > 0
-        if ok.sum() < min_points:
-            return 1.0
         T_cw = inv_T(T_wc)
-        z = Xw[ok] @ T_cw[2, :3] + T_cw[2, 3]
-        ratio = z / d[ok]
-        ratio = ratio[ratio > 0]
-        return float(np.median(ratio)) if len(ratio) >= min_points else 1.0
+        z = Xw @ T_cw[2, :3] + T_cw[2, 3]
+        ok = (d > 0) & (z > 0)
+        return float(np.median(z[ok] / d[ok])) if ok.sum() >= min_points else 1.0
 
     # ----------------------------------------------------------------------------------------- init
     def initialise(self, f: Frame, T_wc: np.ndarray) -> KeyFrame:
