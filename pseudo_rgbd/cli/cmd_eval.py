@@ -3,6 +3,7 @@
   eval kitti  KITTI odometry metrics (kitti-odom-eval): t_err %, r_err deg/100 m, ATE, RPE
   eval ate    evo-style APE (and RPE with --rpe) between a reference and an estimate
   eval mesh   dense mesh vs a reference mesh (accuracy / completeness within --dist), aligned by the trajectories
+  eval reprojection  how well metric trajectories explain the images (feature reprojection through sensor depth)
   eval depth  depth metrics (registered by pseudo_rgbd.learning.eval_cli when it is installed)
   eval consistency  scale consistency of a depth model over a sequence (same module)
 Each sub-subcommand is registered by a small `_register_*` function.
@@ -15,6 +16,8 @@ import importlib
 import json
 import math
 from pathlib import Path
+
+import numpy as np
 
 from ..errors import TrajectoryError
 
@@ -30,6 +33,7 @@ def register(subparsers) -> None:
     _register_kitti(sub)
     _register_ate(sub)
     _register_mesh(sub)
+    _register_reprojection(sub)
     _register_depth(sub)
     p.set_defaults(func=lambda args: _no_subcommand(p))
 
@@ -225,6 +229,68 @@ def _run_mesh(args) -> int:
           f"median {c.completeness_median:.4f} m)")
     if args.json:
         _write_json(args.json, {"ref": str(args.ref), "est": str(args.est), **ev.as_dict()})
+        print(f"wrote {args.json}")
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------
+# eval reprojection
+
+
+def _register_reprojection(sub) -> None:
+    p = sub.add_parser(
+        "reprojection", help="how well trajectories explain the images (reprojection of ORB matches via depth)",
+        description="Match ORB features between frames k and k+GAP of an RGB-D sequence, lift them with the "
+        "sequence's depth, move them by each trajectory's relative pose and report the reprojection error (px). "
+        "No ground truth is needed: it checks a reference trajectory and an estimate on the same matches. "
+        "Trajectories must be metric (sensor-depth runs, ground truth).",
+    )
+    p.add_argument("input", help="RGB-D sequence (7-Scenes, TUM, synthetic folder) with depth")
+    p.add_argument("--traj", type=Path, action="append", default=[], metavar="FILE",
+                   help="trajectory to check (TUM/KITTI/EuRoC; repeatable)")
+    p.add_argument("--gt", action="store_true", help="also check the sequence's own ground-truth poses")
+    p.add_argument("--calib", type=Path, default=None,
+                   help="calibration overriding the sequence's (its depth_* keys register the depth camera)")
+    p.add_argument("--frames", default=None, help="START:STOP:STEP selection of the sequence")
+    p.add_argument("--gap", type=int, default=10, help="frames between the two images of a pair (10)")
+    p.add_argument("--step", type=int, default=15, help="frames between pair starts (15)")
+    p.add_argument("--features", type=int, default=1500, help="ORB features per image (1500)")
+    p.add_argument("--max-diff", type=float, default=0.01, help="max. timestamp difference for association, s")
+    p.add_argument("--json", type=Path, default=None, help="write {name: statistics} to this JSON file")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run_reprojection)
+
+
+def _run_reprojection(args) -> int:
+    from ..eval.reprojection import error_summary, match_pairs, poses_for_pairs, reprojection_errors
+    from ..io.sequences import open_sequence
+    from ..io.trajectory import read_trajectory
+
+    if not args.traj and not args.gt:
+        raise TrajectoryError("eval reprojection: give at least one --traj FILE or --gt")
+    seq = open_sequence(args.input, frames=args.frames, calib=args.calib)
+    if seq.camera is None:
+        raise TrajectoryError(f"sequence {args.input}: no calibration (give --calib)")
+    trajs = {}
+    if args.gt:
+        gt = seq.gt_poses()
+        if gt is None:
+            raise TrajectoryError(f"sequence {args.input}: --gt given but the sequence has no ground-truth poses")
+        trajs["ground truth"] = {i: T for i, T in zip(seq.indices, gt) if np.isfinite(T).all()}
+    loaded = {str(f): read_trajectory(f) for f in args.traj}
+    pairs = match_pairs(seq, gap=args.gap, step=args.step, n_features=args.features, progress=not args.no_progress)
+    trajs.update({name: poses_for_pairs(pairs, t, args.max_diff) for name, t in loaded.items()})
+    c = seq.camera
+    print(f"{len(pairs)} pairs (gap {args.gap}), {sum(len(p.depth_i) for p in pairs)} matches with depth; "
+          f"camera fx {c.fx:g} fy {c.fy:g} cx {c.cx:g} cy {c.cy:g}")
+    out = {}
+    for name, poses in trajs.items():
+        s = error_summary(reprojection_errors(pairs, c.fx, c.fy, c.cx, c.cy, poses))
+        out[name] = s
+        print(f"  {name}: median {s['median_px']:.2f} px, p75 {s['p75_px']:.2f}, p90 {s['p90_px']:.2f}, "
+              f"mean below 30 px {s['mean_inlier_px']:.2f} ({100 * s['inlier_fraction']:.1f} % of {s['n']})")
+    if args.json:
+        _write_json(args.json, out)
         print(f"wrote {args.json}")
     return 0
 

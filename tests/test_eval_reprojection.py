@@ -1,0 +1,94 @@
+"""`eval reprojection`: how well metric poses explain the images, through the sequence's depth."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from pseudo_rgbd.cli.main import main
+from pseudo_rgbd.errors import TrajectoryError
+from pseudo_rgbd.eval.reprojection import error_summary, match_pairs, poses_for_pairs, reprojection_errors
+from pseudo_rgbd.io.trajectory import Trajectory
+
+synth = pytest.importorskip("pseudo_rgbd.synth")
+
+
+@pytest.fixture(scope="module")
+def room():
+    return synth.generate("room", 300, 320, 240).select("0:80")
+
+
+def _errors(seq, pairs, poses):
+    c = seq.camera
+    return error_summary(reprojection_errors(pairs, c.fx, c.fy, c.cx, c.cy, poses))
+
+
+def test_exact_poses_reproject_within_a_pixel_and_perturbed_ones_do_not(room):
+    pairs = match_pairs(room, gap=5, step=5, n_features=800)
+    assert len(pairs) == 15 and all(p.j - p.i == 5 for p in pairs)
+    gt = {i: T for i, T in zip(room.indices, room.gt_poses())}
+    exact = _errors(room, pairs, gt)
+    assert exact["n"] > 2000 and exact["median_px"] < 1.0
+    rng = np.random.default_rng(0)
+    noisy = {}
+    for i, T in gt.items():  # 0.3 deg of rotation noise per frame
+        T2 = T.copy()
+        T2[:3, :3] = T[:3, :3] @ cv2.Rodrigues(rng.normal(0, np.radians(0.3), 3))[0]
+        noisy[i] = T2
+    assert _errors(room, pairs, noisy)["median_px"] > 2.5 * exact["median_px"]
+    # a trajectory whose translations are 30 % too long no longer fits the metric depth
+    stretched = {i: np.block([[T[:3, :3], 1.3 * T[:3, 3:]], [T[3:]]]) for i, T in gt.items()}
+    assert _errors(room, pairs, stretched)["median_px"] > 1.5 * exact["median_px"]
+
+
+def test_poses_are_associated_by_timestamp_and_missing_ones_are_left_out(room):
+    pairs = match_pairs(room, gap=5, step=10, n_features=500)
+    gt = room.gt_poses()
+    stamps = np.array([room[k].timestamp for k in range(len(room))])
+    keep = np.arange(len(room)) < 40  # the trajectory stops at frame 40
+    poses = poses_for_pairs(pairs, Trajectory(stamps[keep] + 0.002, gt[keep]), max_diff=0.01)
+    assert set(poses) == {i for p in pairs for i in (p.i, p.j) if i < 40}
+    for i, T in poses.items():
+        np.testing.assert_allclose(T, gt[list(room.indices).index(i)])
+    n_all = len(reprojection_errors(pairs, 100, 100, 160, 120, {i: gt[k] for k, i in enumerate(room.indices)}))
+    n_cut = len(reprojection_errors(pairs, 100, 100, 160, 120, poses))
+    assert 0 < n_cut < n_all
+    with pytest.raises(TrajectoryError, match="no match has a pose"):
+        error_summary(reprojection_errors(pairs, 100, 100, 160, 120, {}))
+
+
+def test_sequence_without_depth_is_a_clear_error(room, tmp_path):
+    class NoDepth:
+        path, camera = "no-depth-seq", room.camera
+
+        def __len__(self):
+            return len(room)
+
+        def __getitem__(self, k):
+            fd = room[k]
+            fd.depth = None
+            return fd
+
+    with pytest.raises(TrajectoryError, match="no-depth-seq: frame 0 has no depth"):
+        match_pairs(NoDepth())
+
+
+def test_7scenes_estimate_explains_the_images_better_than_the_dataset_poses(sevenscenes_dir, tmp_path):
+    """The finding behind the sensor ATE: on redkitchen the KinectFusion poses of the dataset reproject ORB
+    matches (10 frames apart, through the registered Kinect depth) about twice as far from their matches as the
+    sensor-depth SLAM's own trajectory does, so an ATE against them measures the reference's error too."""
+    from pseudo_rgbd.paths import CONFIGS_DIR
+
+    calib = CONFIGS_DIR / "calib" / "7scenes-color.yaml"
+    out = tmp_path / "run"
+    assert main(["run", str(sevenscenes_dir), "--frames", "0:300", "--depth", "sensor", "--calib", str(calib),
+                 "--out", str(out), "--no-progress", "--no-dense", "--rerun", "off", "--no-loop"]) == 0
+    js = tmp_path / "reproj.json"
+    assert main(["eval", "reprojection", str(sevenscenes_dir), "--frames", "0:300", "--calib", str(calib), "--gt",
+                 "--traj", str(out / "trajectory.tum"), "--json", str(js), "--no-progress"]) == 0
+    r = json.loads(js.read_text())
+    gt, est = r["ground truth"], r[str(out / "trajectory.tum")]
+    assert gt["n"] == est["n"] > 5000
+    assert est["median_px"] < 0.7 * gt["median_px"]
+    assert est["median_px"] < 1.6
