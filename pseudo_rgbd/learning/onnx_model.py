@@ -69,6 +69,10 @@ class OnnxModel:
         so.inter_op_num_threads = 1
         so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         so.log_severity_level = 3
+        # idle intra-op threads sleep instead of spin-waiting: the SLAM runs inference beside tracking, ORB and
+        # BA threads, and on 2 cores the spinning took their CPU (7-Scenes run 12.8 -> 20.3 frames/s, KITTI 07
+        # 10.3 -> 14.1, measured on the project's 2-core machine)
+        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
         if providers is None:
             avail = ort.get_available_providers()
             providers = (["CUDAExecutionProvider"] if use_gpu and "CUDAExecutionProvider" in avail else [])
