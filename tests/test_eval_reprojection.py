@@ -92,3 +92,18 @@ def test_7scenes_estimate_explains_the_images_better_than_the_dataset_poses(seve
     assert gt["n"] == est["n"] > 5000
     assert est["median_px"] < 0.7 * gt["median_px"]
     assert est["median_px"] < 1.6
+
+
+def test_cli_errors_name_what_is_missing(tmp_path, capsys):
+    out = tmp_path / "room"
+    assert main(["synth", "room", "--out", str(out), "--frames", "12", "--format", "tum"]) == 0
+    assert main(["eval", "reprojection", str(out)]) == 1
+    assert "give at least one --traj FILE or --gt" in capsys.readouterr().err
+    assert main(["eval", "reprojection", str(out), "--gt", "--gap", "0"]) == 1
+    assert "--gap 0" in capsys.readouterr().err
+    assert main(["eval", "reprojection", str(out), "--gt", "--gap", "20"]) == 1
+    assert "fewer than gap + 1 = 21" in capsys.readouterr().err
+    assert main(["eval", "reprojection", str(out), "--traj", str(tmp_path / "missing.tum")]) == 1
+    assert "missing.tum" in capsys.readouterr().err
+    assert main(["eval", "reprojection", str(out), "--gt", "--gap", "4", "--step", "4", "--no-progress"]) == 0
+    assert "ground truth: median" in capsys.readouterr().out

@@ -17,8 +17,6 @@ import json
 import math
 from pathlib import Path
 
-import numpy as np
-
 from ..errors import TrajectoryError
 
 _DEPTH_MODULE = "pseudo_rgbd.learning.eval_cli"
@@ -262,6 +260,8 @@ def _register_reprojection(sub) -> None:
 
 
 def _run_reprojection(args) -> int:
+    import numpy as np
+
     from ..eval.reprojection import error_summary, match_pairs, poses_for_pairs, reprojection_errors
     from ..io.sequences import open_sequence
     from ..io.trajectory import read_trajectory

@@ -23,8 +23,8 @@ from .ate import matching_time_indices
 
 @dataclass
 class PairMatches:
-    """Matches of one frame pair: source indices i, j and their timestamps (s); pixels (N,2) in each; depth (N,)
-    metres at i."""
+    """Matches of one frame pair: source indices i, j and their timestamps (s); undistorted pixels (N,2) in each;
+    depth (N,) metres at i."""
 
     i: int
     j: int
@@ -45,12 +45,16 @@ def match_pairs(seq: Sequence, gap: int = 10, step: int = 15, n_features: int = 
                 min_depth: float = 0.1, max_depth: float = 10.0, progress: bool = False) -> list[PairMatches]:
     """ORB matches between selected frames k and k + gap (positions in the selection), every step-th k.
 
-    Matches whose depth at frame i is missing or outside [min_depth, max_depth] metres are dropped.
+    Depth is read at the keypoint's raw pixel; pixels are then undistorted with the sequence's camera (when it
+    has distortion). Matches whose depth at frame i is missing or outside [min_depth, max_depth] metres are
+    dropped.
     """
     import cv2
 
     if gap < 1 or step < 1:
-        raise ValueError(f"gap {gap} and step {step}: expected positive numbers of frames")
+        raise TrajectoryError(f"--gap {gap} / --step {step}: expected positive numbers of frames")
+    cam = seq.camera
+    undistort = cam is not None and cam.has_distortion
     if len(seq) <= gap:
         raise TrajectoryError(f"sequence {seq.path}: {len(seq)} frames, fewer than gap + 1 = {gap + 1}")
     orb = cv2.ORB_create(n_features)
@@ -81,6 +85,9 @@ def match_pairs(seq: Sequence, gap: int = 10, step: int = 15, n_features: int = 
         row = np.clip(np.rint(uv_i[:, 1]).astype(int), 0, h - 1)
         z = a.depth[row, col].astype(np.float64)
         ok = (z >= min_depth) & (z <= max_depth)
+        if undistort:
+            uv_i, uv_j = (cv2.undistortPoints(x.reshape(-1, 1, 2), cam.K, cam.dist_coeffs, P=cam.K).reshape(-1, 2)
+                          for x in (uv_i, uv_j))
         out.append(PairMatches(a.index, b.index, a.timestamp, b.timestamp, uv_i[ok], uv_j[ok], z[ok]))
     return out
 
@@ -98,7 +105,8 @@ def poses_for_pairs(pairs: list[PairMatches], traj: Trajectory, max_diff: float 
 
 def reprojection_errors(pairs: list[PairMatches], fx: float, fy: float, cx: float, cy: float,
                         poses: dict[int, np.ndarray]) -> np.ndarray:
-    """Reprojection errors (px) of all matches of the pairs whose two frames have a pose in ``poses``."""
+    """Reprojection errors (px) of all matches of the pairs whose two frames have a pose (T_wc, metres) in
+    ``poses``, with the pinhole intrinsics of the (undistorted) images."""
     errs = []
     for p in pairs:
         if p.i not in poses or p.j not in poses or len(p.depth_i) == 0:
