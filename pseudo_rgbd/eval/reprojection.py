@@ -6,7 +6,8 @@ and projected into frame j. The distance to its match (px, at the camera's resol
 consistent the poses are with the images and the depth. It needs no ground truth, so it can referee a
 reference trajectory itself (e.g. the KinectFusion poses of 7-Scenes) against an estimate, on the very same
 matches. Poses are camera-to-world T_wc in metres, so the trajectory must be metric (a sensor-depth run or a
-ground truth); this module is independent of the SLAM's own feature pipeline.
+ground truth). Features are plain OpenCV ORB, not the SLAM's extractor, so the check does not share
+the tracker's feature choices.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import TrajectoryError
-from ..io.frame import Sequence
+from ..io.frame import Sequence, to_gray
 from ..io.trajectory import Trajectory
 from .ate import matching_time_indices
 
@@ -35,12 +36,6 @@ class PairMatches:
     depth_i: np.ndarray
 
 
-def _gray(img: np.ndarray) -> np.ndarray:
-    import cv2
-
-    return img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
-
-
 def match_pairs(seq: Sequence, gap: int = 10, step: int = 15, n_features: int = 1500, ratio: float = 0.7,
                 min_depth: float = 0.1, max_depth: float = 10.0, progress: bool = False) -> list[PairMatches]:
     """ORB matches between selected frames k and k + gap (positions in the selection), every step-th k.
@@ -57,8 +52,9 @@ def match_pairs(seq: Sequence, gap: int = 10, step: int = 15, n_features: int = 
     undistort = cam is not None and cam.has_distortion
     if len(seq) <= gap:
         raise TrajectoryError(f"sequence {seq.path}: {len(seq)} frames, fewer than gap + 1 = {gap + 1}")
+    from ..slam.loop.verification import match_bruteforce
+
     orb = cv2.ORB_create(n_features)
-    bf = cv2.BFMatcher(cv2.NORM_HAMMING)
     starts = range(0, len(seq) - gap, step)
     if progress:
         from tqdm import tqdm
@@ -70,16 +66,15 @@ def match_pairs(seq: Sequence, gap: int = 10, step: int = 15, n_features: int = 
         if a.depth is None:
             raise TrajectoryError(f"sequence {seq.path}: frame {a.index} has no depth; the reprojection check "
                                   "needs sensor depth")
-        ka, da = orb.detectAndCompute(_gray(a.image), None)
-        kb, db = orb.detectAndCompute(_gray(b.image), None)
-        if da is None or db is None or len(kb) < 2:
+        ka, da = orb.detectAndCompute(to_gray(a.image), None)
+        kb, db = orb.detectAndCompute(to_gray(b.image), None)
+        if da is None or db is None:
             continue
-        knn = bf.knnMatch(da, db, k=2)
-        m = [p[0] for p in knn if len(p) == 2 and p[0].distance < ratio * p[1].distance]
-        if not m:
+        ia, ib, _ = match_bruteforce(da, db, ratio=ratio, max_dist=256)  # ratio test only (256 bits: no cap)
+        if len(ia) == 0:
             continue
-        uv_i = np.array([ka[x.queryIdx].pt for x in m], dtype=np.float64)
-        uv_j = np.array([kb[x.trainIdx].pt for x in m], dtype=np.float64)
+        uv_i = np.array([ka[x].pt for x in ia], dtype=np.float64)
+        uv_j = np.array([kb[x].pt for x in ib], dtype=np.float64)
         h, w = a.depth.shape
         col = np.clip(np.rint(uv_i[:, 0]).astype(int), 0, w - 1)
         row = np.clip(np.rint(uv_i[:, 1]).astype(int), 0, h - 1)

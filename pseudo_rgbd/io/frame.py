@@ -12,6 +12,13 @@ from ..camera import Camera
 from ..errors import SequenceError
 
 
+def to_gray(img: np.ndarray) -> np.ndarray:
+    """Grayscale uint8 (H,W) of an RGB (H,W,3) image; a grayscale image is returned as is."""
+    import cv2
+
+    return img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+
+
 @dataclass
 class FrameData:
     """One input frame.

@@ -34,6 +34,7 @@ import numpy as np
 from ..camera import Camera
 from ..errors import ConfigError, SequenceError
 from ..geometry.transforms import so3_exp, so3_log
+from ..io.frame import to_gray
 
 PAIRS_JSON = "pairs.json"
 PAIRS_DIR = "pairs"
@@ -133,12 +134,6 @@ class RectifyResult:
 
 
 # ----------------------------------------------------------------------------- two-view geometry
-def _gray(img: np.ndarray) -> np.ndarray:
-    import cv2
-
-    return img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
-
-
 def gms_available() -> bool:
     """True when opencv-contrib's GMS matcher filter (cv2.xfeatures2d.matchGMS) is importable."""
     import cv2
@@ -151,7 +146,7 @@ def sift_features(img: np.ndarray, n_features: int = 2000):
     import cv2
 
     sift = cv2.SIFT_create(nfeatures=int(n_features))
-    return sift.detectAndCompute(_gray(img), None)
+    return sift.detectAndCompute(to_gray(img), None)
 
 
 def match_features(feat_a, feat_b, ratio: float = 0.8, use_gms: bool = True,

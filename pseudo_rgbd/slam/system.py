@@ -31,7 +31,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..geometry.transforms import inv_T
-from ..io.frame import FrameData
+from ..io.frame import FrameData, to_gray
 from .config import SlamConfig
 from .depth_source import DepthSource
 from .frame import Frame, edge_masked_depth
@@ -205,7 +205,7 @@ class System:
     def _features(self, img: np.ndarray):
         """ORB features of the tracking-size image and the seconds they took."""
         t = time.perf_counter()
-        gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img
+        gray = to_gray(img)
         return self.extractor.extract(gray, self.cam), time.perf_counter() - t
 
     def process(self, fd: FrameData) -> FrameRecord:

@@ -12,15 +12,10 @@ import cv2
 import numpy as np
 
 from ...errors import SequenceError
+from ...io.frame import to_gray
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff")
 _SYNTH = re.compile(r"^synth:(room|street):(\d+)(?::(\d+)x(\d+))?(?::(\d+))?$")
-
-
-def _gray(img: np.ndarray) -> np.ndarray:
-    if img.ndim == 2:
-        return img
-    return cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
 
 
 def iter_images(source: str, every: int = 1) -> Iterator[np.ndarray]:
@@ -38,7 +33,7 @@ def iter_images(source: str, every: int = 1) -> Iterator[np.ndarray]:
         seed = int(m.group(5)) if m.group(5) else 0
         seq = generate(kind, n, width=w, height=h, seed=seed).select(frames)
         for i in range(0, len(seq), every):
-            yield _gray(seq[i].image)
+            yield to_gray(seq[i].image)
         return
     p = Path(source)
     if p.is_file() and p.suffix.lower() in IMAGE_EXTS:
@@ -51,7 +46,7 @@ def iter_images(source: str, every: int = 1) -> Iterator[np.ndarray]:
 
     seq = open_sequence(p, frames)
     for i in range(0, len(seq), every):
-        yield _gray(seq[i].image)
+        yield to_gray(seq[i].image)
 
 
 def collect_descriptors(sources: list[str], n_features: int = 1000, every: int = 1, max_width: int = 0,
