@@ -199,6 +199,25 @@ def test_v2_training_trains_the_arn_checkpoints_and_resumes(tmp_path):
         T.Trainer(cfg_d, data=tiny_data(cfg_d, n=6), show_progress=False).run()
 
 
+def test_v2_init_from_pose_starts_the_arn_from_the_init_posenet(tmp_path):
+    cfg_v1 = tiny_config(tmp_path / "v1", train__max_iterations=1)
+    T.Trainer(cfg_v1, data=tiny_data(cfg_v1, n=6), show_progress=False).run()
+    pose0 = ckpt_io.load_checkpoint(tmp_path / "v1" / "last.ckpt")["pose_net"]
+    enc = [k for k in pose0 if k.startswith("encoder.") and "running_" not in k and pose0[k].dtype.is_floating_point]
+
+    def arn_gap(**over):  # largest |ARN encoder weight - init PoseNet encoder weight| after one iteration
+        cfg = _v2_config(tmp_path / f"v2{len(over)}", train__max_iterations=1, train__init=str(tmp_path / "v1" / "last.ckpt"),
+                         v2__input_scale=1.0, **over)
+        T.Trainer(cfg, data=tiny_data(cfg, n=6), show_progress=False).run()
+        arn = ckpt_io.load_checkpoint(tmp_path / f"v2{len(over)}" / "last.ckpt")["arn"]
+        return max(float((arn[k] - pose0[k]).abs().max()) for k in enc)
+
+    assert arn_gap(v2__init_from_pose=True) < 0.01 < arn_gap()  # one Adam step away vs a fresh ARN
+    with pytest.raises(ConfigError, match="train.init"):
+        cfg = _v2_config(tmp_path / "no-init", train__max_iterations=1, v2__init_from_pose=True)
+        T.Trainer(cfg, data=tiny_data(cfg, n=6), show_progress=False).run()
+
+
 def test_arn_gets_gradients_from_its_losses_and_from_the_photometric_loss():
     cfg = _v2_config("unused")
     data = tiny_data(cfg, n=6)

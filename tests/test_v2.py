@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from _v23_scene import K_of, pose, render, texture
-from pseudo_rgbd.learning.v2_arn import (ARN, ARNConfig, arn_forward, rotation_consistency_loss,
+from pseudo_rgbd.learning.v2_arn import (ARN, ARNConfig, arn_forward, init_arn_from_pose, rotation_consistency_loss,
                                          rotation_triplet_loss, rotation_warp, rotvec_to_matrix)
 from pseudo_rgbd.learning.v2_rectify import (RectifyConfig, candidate_pairs, estimate_relative_pose,
                                              largest_rectangle, match_features, read_pairs, rectify_pair,
@@ -285,3 +285,24 @@ def test_rc_loss_teaches_arn_a_known_rotation():
     with torch.no_grad():
         err = (arn(a, b) - r_true).abs().mean().item()
     assert err < 0.25 * err0 and err < 0.005
+
+
+def test_arn_started_from_a_posenet_predicts_its_rotation():
+    """init_arn_from_pose: at input_scale 1 the ARN returns the PoseNet's rotation outputs (any out_scale); an
+    ARN of another width is refused."""
+    from pseudo_rgbd.learning.networks import PoseNet
+
+    torch.manual_seed(0)
+    pn = PoseNet(18, 0.125)
+    with torch.no_grad():  # a PoseNet whose rotation rows are not near zero
+        pn.decoder.convs_pose[2].bias[3:6] = torch.tensor([2.0, -1.0, 0.5])
+    a, b = torch.rand(2, 3, 64, 96), torch.rand(2, 3, 64, 96)
+    for out_scale in (0.01, 0.02):
+        arn = ARN(18, 0.125, out_scale=out_scale, input_scale=1.0)
+        before = arn(a, b)
+        init_arn_from_pose(arn, pn)
+        with torch.no_grad():
+            exp, got = pn(a, b)[:, 3:6], arn(a, b)
+        assert torch.allclose(got, exp, atol=1e-7) and not torch.allclose(before, exp, atol=1e-3)
+    with pytest.raises(ValueError, match="v2.width"):
+        init_arn_from_pose(ARN(18, 0.25, input_scale=1.0), pn)

@@ -1,10 +1,16 @@
 #!/usr/bin/env python
 """Residual rotation of training pairs after the trained SC-DepthV2 ARN, against the dataset's poses (thesis
-Fig. 4.7): for pairs (t, t+k) of the training frames, the ground-truth relative rotation R_src<-tgt has angle
-`before`; the ARN predicts R (T_src<-tgt) and rotation_warp turns the source into a virtual camera V with
-R_V<-tgt = R^T R_src<-tgt, whose angle is `after`.
+Fig. 4.7).
 
-    .venv/bin/python tools/arn_residual.py runs/7scenes-v2-s2/last.ckpt [--frames 0:800] [--step 4] [--json F]
+Raw video pairs (data.kind sequence): for pairs (t, t+k) of the training frames, the ground-truth relative
+rotation R_src<-tgt has angle `before`; the ARN predicts R (T_src<-tgt) and rotation_warp turns the source into a
+virtual camera V with R_V<-tgt = R^T R_src<-tgt, whose angle is `after`.
+
+Weakly rectified pairs (data.kind rectified, `pseudo-rgbd rectify` output; training snippet (b, a, b), target a):
+`before` is the raw pair's R_ba = R_wb^T R_wa, `after_dp` the pre-processing's residual R_b R_ba R_a^T, and
+`after` what is left once the ARN has also warped b (the whole V2 rectification: pre-processing + ARN).
+
+    .venv/bin/python tools/arn_residual.py CKPT [--data SEQ] [--frames 0:800] [--step 4] [--json F]
 """
 
 from __future__ import annotations
@@ -14,7 +20,6 @@ import json
 import sys
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 
@@ -22,19 +27,51 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 from pseudo_rgbd.geometry.transforms import rotation_angle  # noqa: E402
 from pseudo_rgbd.io.sequences import open_sequence  # noqa: E402
+from pseudo_rgbd.learning.data import resize_image, resolve_path  # noqa: E402
 from pseudo_rgbd.learning.networks import normalize_image  # noqa: E402
 from pseudo_rgbd.learning.v2_arn import ARNConfig, build_arn, rotvec_to_matrix  # noqa: E402
-from pseudo_rgbd.paths import data_dir  # noqa: E402
+from pseudo_rgbd.learning.v2_rectify import load_rectified_pair, read_pairs  # noqa: E402
+
+
+def _tensor(img: np.ndarray, w: int, h: int) -> torch.Tensor:
+    """(1,3,h,w) normalised network input of an RGB uint8 image."""
+    t = torch.from_numpy(resize_image(img, w, h)).permute(2, 0, 1).float()[None] / 255.0
+    return normalize_image(t)
+
+
+def raw_pairs(seq_path: str, frames: str, k: int, step: int, w: int, h: int):
+    """(tgt, src, R_src<-tgt, None) for the pairs (t, t-k), (t, t+k) of every step-th target frame."""
+    seq = list(open_sequence(seq_path, frames))
+    for t in range(k, len(seq) - k, step):
+        for s in (t - k, t + k):
+            Tt, Ts = seq[t].pose_gt, seq[s].pose_gt
+            if Tt is not None and Ts is not None:
+                yield _tensor(seq[t].image, w, h), _tensor(seq[s].image, w, h), Ts[:3, :3].T @ Tt[:3, :3], None
+
+
+def rectified_pairs(folder: str, seq_path: str, w: int, h: int):
+    """(a', b', R_b'<-a', R_b<-a) of each weakly rectified pair, ground truth from the source sequence."""
+    poses = {i: f.pose_gt for i, f in enumerate(open_sequence(seq_path, None))}
+    for rec in read_pairs(folder):
+        Ta, Tb = poses.get(rec.index_a), poses.get(rec.index_b)
+        if Ta is None or Tb is None:
+            continue
+        R_ba = Tb[:3, :3].T @ Ta[:3, :3]
+        img_a, img_b, _ = load_rectified_pair(folder, rec)
+        yield _tensor(img_a, w, h), _tensor(img_b, w, h), np.asarray(rec.R_b) @ R_ba @ np.asarray(rec.R_a).T, R_ba
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("ckpt", type=Path, help="a V2 training checkpoint (with 'arn' weights)")
-    ap.add_argument("--data", default=None, help="sequence (default: the checkpoint's data.path)")
-    ap.add_argument("--frames", default="0:800", help="frames the pairs are drawn from (default 0:800)")
-    ap.add_argument("--step", type=int, default=4, help="every step-th target frame (default 4)")
+    ap.add_argument("--data", default=None, help="source sequence with ground-truth poses (default: the "
+                    "checkpoint's data.path, or for rectified pairs the source recorded in pairs.json)")
+    ap.add_argument("--frames", default="0:800", help="raw pairs: frames they are drawn from (default 0:800)")
+    ap.add_argument("--step", type=int, default=4, help="raw pairs: every step-th target frame (default 4)")
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args()
+    if not a.ckpt.is_file():
+        raise SystemExit(f"{a.ckpt}: no such checkpoint (expected a V2 run's last.ckpt)")
     ck = torch.load(a.ckpt, map_location="cpu", weights_only=False)
     if "arn" not in ck:
         raise SystemExit(f"{a.ckpt}: no 'arn' weights (not a V2 checkpoint)")
@@ -42,29 +79,32 @@ def main() -> int:
     arn = build_arn(ARNConfig.from_dict(cfg.get("v2")))
     arn.load_state_dict(ck["arn"])
     arn.eval()
-    data = a.data or str(cfg["data"]["path"]).replace("$DATA", str(data_dir()))
-    w, h, k = int(cfg["data"]["width"]), int(cfg["data"]["height"]), int(cfg["data"]["skip"])
-    seq = open_sequence(data, a.frames)
-    frames = list(seq)
-    imgs = [torch.from_numpy(cv2.resize(f.image, (w, h), interpolation=cv2.INTER_AREA)).permute(2, 0, 1).float()
-            / 255.0 for f in frames]
-    before, after = [], []
+    d = cfg["data"]
+    w, h = int(d["width"]), int(d["height"])
+    rectified = d.get("kind") == "rectified"
+    if rectified:
+        folder = resolve_path(d["path"])
+        src = a.data or json.loads((Path(folder) / "pairs.json").read_text()).get("source")
+        if not src:
+            raise SystemExit(f"{folder}/pairs.json: field 'source' is empty: pass --data SEQUENCE")
+        pairs = rectified_pairs(folder, resolve_path(src), w, h)
+    else:
+        pairs = raw_pairs(a.data or resolve_path(d["path"]), a.frames, int(d["skip"]), a.step, w, h)
+    before, dp, after = [], [], []
     with torch.no_grad():
-        for t in range(k, len(frames) - k, a.step):
-            for s in (t - k, t + k):
-                Tt, Ts = frames[t].pose_gt, frames[s].pose_gt
-                if Tt is None or Ts is None:
-                    continue
-                R_gt = Ts[:3, :3].T @ Tt[:3, :3]  # R_src<-tgt
-                rot = arn(normalize_image(imgs[t][None]), normalize_image(imgs[s][None]))
-                R = rotvec_to_matrix(rot.double()).numpy()[0]
-                before.append(np.degrees(rotation_angle(R_gt)))
-                after.append(np.degrees(rotation_angle(R.T @ R_gt)))
-    b, af = np.array(before), np.array(after)
-    res = {"ckpt": str(a.ckpt), "iteration": int(ck.get("iteration", -1)), "pairs": len(b),
-           "before_mean_deg": float(b.mean()), "after_mean_deg": float(af.mean()),
+        for tgt, srcimg, R_gt, R_raw in pairs:
+            R = rotvec_to_matrix(arn(tgt, srcimg).double()).numpy()[0]
+            before.append(np.degrees(rotation_angle(R_gt if R_raw is None else R_raw)))
+            dp.append(np.degrees(rotation_angle(R_gt)))
+            after.append(np.degrees(rotation_angle(R.T @ R_gt)))
+    b, p, af = np.array(before), np.array(dp), np.array(after)
+    res = {"ckpt": str(a.ckpt), "iteration": int(ck.get("iteration", -1)), "data_kind": d.get("kind"),
+           "pairs": len(b), "before_mean_deg": float(b.mean()), "after_mean_deg": float(af.mean()),
            "before_median_deg": float(np.median(b)), "after_median_deg": float(np.median(af)),
            "reduction_mean": float(1 - af.mean() / b.mean())}
+    if rectified:  # the pre-processing's share, and what the ARN does on top of it
+        res.update({"after_dp_mean_deg": float(p.mean()), "reduction_mean_dp": float(1 - p.mean() / b.mean()),
+                    "arn_reduction_mean_on_dp": float(1 - af.mean() / p.mean())})
     print(json.dumps(res, indent=2))
     if a.json:
         a.json.write_text(json.dumps(res, indent=2) + "\n")

@@ -50,6 +50,8 @@ for m in models:
     v = f"{at[-1][1]:.4f} (it {at[-1][0]})" if at else "n/a"
     print(f"{m:12} {totals[m]:5d} {e['abs_rel']:7.4f} {e['a1']:6.4f} {c['scale_cv']:8.4f} {c['fitness']:7.4f} | {v}")
 PY
-if [ -f runs/7scenes-v2-s2/last.ckpt ]; then  # the ARN of the committed model's last stage
-  $PY tools/arn_residual.py runs/7scenes-v2-s2/last.ckpt --json models/7scenes-v2/arn_residual_rotation.json
+# the ARN of the committed model's last stage: its run folder (train.out_dir of models/7scenes-v2), if still here
+V2RUN=$($PY -c "import yaml; print(yaml.safe_load(open('models/7scenes-v2/train_config.yaml'))['train']['out_dir'])")
+if [ -f "$V2RUN/last.ckpt" ]; then
+  $PY tools/arn_residual.py "$V2RUN/last.ckpt" --json models/7scenes-v2/arn_residual_rotation.json
 fi

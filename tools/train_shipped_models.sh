@@ -12,31 +12,34 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 export OMP_WAIT_POLICY=PASSIVE  # measured: spinning OpenMP threads are very slow on shared cores
+# V1's stage 1 (4327 iterations of configs/train/7scenes.yaml) in runs/7scenes-stage1, the start of the V2 and
+# V3 stage 2: kept by the 7scenes step, else trained here
+v1_stage1() {
+  if [ ! -f runs/7scenes-stage1/weights.pt ]; then
+    echo "[$1] stage 1 (V1, 4327 iterations) -> runs/7scenes-stage1 ($(date -u +%H:%M:%S))"
+    $PY -m pseudo_rgbd train --config configs/train/7scenes.yaml train.out_dir=runs/7scenes-s1 \
+      train.max_iterations=4327 train.max_minutes=0 --export runs/7scenes-stage1 >> "runs/$1/train.log" 2>&1
+  fi
+}
 names=("$@")
 [ ${#names[@]} -eq 0 ] && names=(7scenes kitti synthetic)
 for name in "${names[@]}"; do
   mkdir -p "runs/$name"
   if [ "$name" = 7scenes-v2 ]; then
-    # V2 throughout with V1's iteration budget: 4327 iterations from scratch (V1's stage 1), then 3327 more from
-    # those weights (V1's stage 2; a fresh ARN, the exported weights carry none)
-    echo "[$name] stage 1 from scratch -> runs/7scenes-v2-stage1 ($(date -u +%H:%M:%S))"
-    $PY -m pseudo_rgbd train --config configs/train/7scenes-v2.yaml train.out_dir=runs/7scenes-v2 \
-      train.max_iterations=4327 train.max_minutes=0 --export runs/7scenes-v2-stage1 >> "runs/$name/train.log" 2>&1
-    echo "[$name] stage 2 from runs/7scenes-v2-stage1 -> models/$name ($(date -u +%H:%M:%S))"
-    $PY -m pseudo_rgbd train --config configs/train/7scenes-v2.yaml train.init=runs/7scenes-v2-stage1 \
-      train.out_dir=runs/7scenes-v2-s2 train.max_iterations=3327 train.max_minutes=0 \
-      --export "models/$name" >> "runs/$name/train.log" 2>&1
+    # V2 = V1's stage 1 (as 7scenes-v3) + a V2 stage 2 of V1's stage-2 budget (3327 iterations) whose ARN starts
+    # from the stage-1 PoseNet (v2.init_from_pose, at the PoseNet's input size)
+    v1_stage1 "$name"
+    echo "[$name] stage 2 from runs/7scenes-stage1 -> models/$name ($(date -u +%H:%M:%S))"
+    $PY -m pseudo_rgbd train --config configs/train/7scenes-v2.yaml train.init=runs/7scenes-stage1 \
+      train.out_dir=runs/7scenes-v2-s2 train.max_iterations=3327 train.max_minutes=0 v2.init_from_pose=true \
+      v2.input_scale=1.0 --export "models/$name" >> "runs/$name/train.log" 2>&1
+    $PY tools/arn_residual.py runs/7scenes-v2-s2/last.ckpt --json "models/$name/arn_residual_rotation.json"
     du -sh "models/$name"
     continue
   fi
   if [ "$name" = 7scenes-v3 ]; then
-    # V3 = V1's stage 1 (runs/7scenes-stage1, kept by the 7scenes step; else re-trained here with the 4327
-    # iterations of models/7scenes' stage 1) + a stage 2 with the V3 losses of V1's stage-2 budget (3327 iterations)
-    if [ ! -f runs/7scenes-stage1/weights.pt ]; then
-      echo "[$name] stage 1 (V1, 4327 iterations) -> runs/7scenes-stage1 ($(date -u +%H:%M:%S))"
-      $PY -m pseudo_rgbd train --config configs/train/7scenes.yaml train.out_dir=runs/7scenes-s1 \
-        train.max_iterations=4327 train.max_minutes=0 --export runs/7scenes-stage1 >> "runs/$name/train.log" 2>&1
-    fi
+    # V3 = V1's stage 1 + a stage 2 with the V3 losses of V1's stage-2 budget (3327 iterations)
+    v1_stage1 "$name"
     # V3's stage 2 at lr 1e-4 (the thesis' rate): at V1's 3e-4 its validation AbsRel rose from 0.161 to 0.213
     # between iterations 1750 and 2000 (session 5)
     echo "[$name] stage 2 from runs/7scenes-stage1 -> models/$name ($(date -u +%H:%M:%S))"

@@ -1,13 +1,17 @@
 # SC-DepthV2 on 7-Scenes redkitchen frames 0-799 = configs/train/7scenes.yaml + the Auto-Rectify Network
 # (thesis §4.5): model.version v2 and the section v2 (= pseudo_rgbd.learning.v2_arn.ARNConfig). The ARN is
 # trained with the depth/pose nets, stored in last.ckpt ("arn") and not exported (training only).
-#   pseudo-rgbd train --config configs/train/7scenes-v2.yaml --export models/7scenes-v2
+#   pseudo-rgbd train --config configs/train/7scenes-v2.yaml --export models/7scenes-v2     (V2 from scratch)
 # Keys not listed take configs/train/default.yaml.
-# Committed models/7scenes-v2 (tools/train_shipped_models.sh 7scenes-v2): V2 throughout, with V1's iteration
-# budget in two stages: this config from scratch with `train.max_iterations=4327 train.max_minutes=0` (V1's
-# stage 1), then `train.init=<that model> train.out_dir=runs/7scenes-v2-s2 train.max_iterations=3327
-# train.max_minutes=0` (V1's stage 2; fresh Adam state and a fresh ARN, as the exported weights carry no ARN).
-# 7654 iterations in all, as models/7scenes; see its model.json (training.init) and init_metrics.jsonl.
+# Committed models/7scenes-v2 (tools/train_shipped_models.sh 7scenes-v2), the budget of models/7scenes in two
+# stages as models/7scenes-v3: V1's stage 1 (configs/train/7scenes.yaml, 4327 iterations, runs/7scenes-stage1),
+# then this config with `train.init=runs/7scenes-stage1 train.max_iterations=3327 train.max_minutes=0
+# v2.init_from_pose=true v2.input_scale=1.0`: the ARN starts as a copy of the stage-1 PoseNet (encoder, decoder
+# and its rotation outputs) and sees the pair at the PoseNet's size. Measured (session 14, frames 800:1000:5):
+# AbsRel 0.125 / delta1 0.800 (V1 0.176 / 0.686); the ARN removes 58.6 % of the training pairs' rotation
+# (tools/arn_residual.py; the model folder's arn_residual_rotation.json). A fresh ARN beside the trained
+# PoseNet stayed near the identity (session 9: -3.6 %, AbsRel 0.179); our reading: the photometric loss cannot tell which
+# of the two removes the rotation, and L_RT / L_RC teach nothing to an ARN that predicts none.
 # Alternative to the ARN (thesis §4.4, "DP"): pre-rectify pairs with
 #   pseudo-rgbd rectify $DATA/7scenes-redkitchen --frames 0:800 --out runs/rect7s
 # and train V1 on them: pseudo-rgbd train --config configs/train/7scenes.yaml data.kind=rectified \

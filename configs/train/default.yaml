@@ -84,6 +84,7 @@ v2:  # ARN network and loss settings (config section ``v2``; thesis §4.5, weigh
   rc_detach_target: true  # treat Rot1 as ground truth (no gradient through the target)
   rc_min_rot: 0.02  # rot1 mode: L_RC is the constant rc_min_rot while mean|Rot1| <= this (rad)
   rc_random_deg: 5.0  # random mode: per-axis rotation drawn uniformly in +-this (degrees)
+  init_from_pose: false  # with train.init (weights without an ARN): start the ARN from that PoseNet
 v3:  # SC-DepthV3 settings (config section ``v3``; thesis §5.3, weights eq. 5.13).
   teacher: ''  # pseudo-depth source: model.onnx | folder of .npy/16-bit .png | standin (tests/measurements)
   teacher_output: inverse_depth  # what the teacher outputs: depth | inverse_depth (MiDaS/DPT-like)

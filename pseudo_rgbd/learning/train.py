@@ -60,7 +60,7 @@ from .data import SnippetSampler, TrainData, build_data, collate
 from .ddp import DistInfo, all_true, any_true, barrier, broadcast_module, cleanup, init_distributed
 from .networks import DepthNet, PoseNet, normalize_image, sigmoid_to_depth
 from .pose_supervision import pose_supervision_loss
-from .v2_arn import ARN, arn_forward, build_arn
+from .v2_arn import ARN, arn_forward, build_arn, init_arn_from_pose
 
 CKPT_NAME = "last.ckpt"
 METRICS_NAME = "metrics.jsonl"
@@ -333,6 +333,8 @@ class Trainer:
         if cfg.model.version == "v3" and not getattr(data.train, "has_pseudo", False):
             raise ConfigError("model.version = v3: the training data has no pseudo depth for its targets "
                               "(build it with data.build_data and v3.teacher set)")
+        if arn is not None and cfg.v2.init_from_pose and not (self.init or self._resume_path()):
+            raise ConfigError("v2.init_from_pose = true: expected train.init (weights whose PoseNet the ARN starts from)")
         params = list(depth_net.parameters()) + list(pose_net.parameters())
         if arn is not None:
             params += list(arn.parameters())
@@ -375,6 +377,12 @@ class Trainer:
                 except RuntimeError as e:
                     raise ModelError(f"--init {self.init}: ARN weights do not match section v2 "
                                      f"({str(e).splitlines()[0]})") from None
+            elif arn is not None and cfg.v2.init_from_pose:  # weights without an ARN: start it from their PoseNet
+                try:
+                    init_arn_from_pose(arn, pose_net)
+                except ValueError as e:
+                    raise ConfigError(f"v2.init_from_pose with --init {self.init}: {e}") from None
+                arn_note = " (ARN from its PoseNet)"
             lineage = init_lineage(self.init, ick)
             if main:
                 copy_init_logs(self.init, self.out)

@@ -124,7 +124,8 @@ class ARN(nn.Module):
     ResNet encoder with a 6-channel first layer (the core's ``ResnetEncoder``, width multiplier ``width``),
     rotation decoder like the PoseNet's with 3 outputs scaled by ``out_scale`` (0.01, as the PoseNet).
     The input pair is resized by ``input_scale`` first (sc_depth_pl: 0.5); H*input_scale and
-    W*input_scale should be multiples of 32.  Parameters are not shared with the PoseNet (§4.5.2).
+    W*input_scale should be multiples of 32.  Parameters are not shared with the PoseNet (§4.5.2); it may
+    start as a copy of one (``init_arn_from_pose``, config ``v2.init_from_pose``).
     """
 
     def __init__(self, num_layers: int = 18, width: float = 1.0, out_scale: float = 0.01, input_scale: float = 0.5):
@@ -184,6 +185,7 @@ class ARNConfig:
     rc_detach_target: bool = True  # treat Rot1 as ground truth (no gradient through the target)
     rc_min_rot: float = 0.02  # rot1 mode: L_RC is the constant rc_min_rot while mean|Rot1| <= this (rad)
     rc_random_deg: float = 5.0  # random mode: per-axis rotation drawn uniformly in +-this (degrees)
+    init_from_pose: bool = False  # with train.init (weights without an ARN): start the ARN from that PoseNet
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "ARNConfig":
@@ -199,6 +201,30 @@ def build_arn(cfg: ARNConfig | None = None) -> ARN:
     """ARN from its config."""
     cfg = cfg or ARNConfig()
     return ARN(cfg.num_layers, cfg.width, cfg.out_scale, cfg.input_scale)
+
+
+def init_arn_from_pose(arn: ARN, pose_net: nn.Module) -> None:
+    """Copy a PoseNet into the ARN in place: the whole encoder, the decoder's first three convs, and the rotation
+    rows (3:6) of its last 1x1 conv, rescaled from the PoseNet's x0.01 to the ARN's ``out_scale``.
+
+    The PoseNet's rotation is Euler (R = Rx Ry Rz), the ARN's an axis-angle vector: the two agree to first order
+    (at the 3 deg of 30 Hz handheld pairs they differ by ~0.1 deg), so the ARN starts as the PoseNet's rotation
+    estimator.  It sees the pair at ``input_scale`` of the PoseNet's size (1.0 gives exactly the PoseNet's
+    rotation).  ValueError when the architectures (num_layers, width) differ.
+    """
+    try:
+        arn.encoder.load_state_dict(pose_net.encoder.state_dict())
+        dec, pd = arn.decoder, pose_net.decoder
+        dec.conv_squeeze.load_state_dict(pd.conv_squeeze.state_dict())
+        for i in (0, 1):
+            dec.convs_rot[i].load_state_dict(pd.convs_pose[i].state_dict())
+        k = 0.01 / dec.out_scale
+        with torch.no_grad():
+            dec.convs_rot[2].weight.copy_(pd.convs_pose[2].weight[3:6] * k)
+            dec.convs_rot[2].bias.copy_(pd.convs_pose[2].bias[3:6] * k)
+    except (RuntimeError, AttributeError) as e:
+        raise ValueError(f"the ARN (v2.num_layers / v2.width) does not match the PoseNet (model.num_layers / "
+                         f"model.width): {str(e).splitlines()[0]}") from None
 
 
 @dataclass
