@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Train, export and evaluate the shipped models one after the other (one training at a time: the CPU is small).
-#   tools/train_shipped_models.sh [NAME ...]      (default: 7scenes kitti synthetic; also 7scenes-v2, and
-#   7scenes-v3, which reuses the stage 1 of a 7scenes step when there is one; TEACHER=model.onnx for a real
+#   tools/train_shipped_models.sh [NAME ...]      (default: 7scenes kitti synthetic; also 7scenes-v2 and
+#   7scenes-v3, which reuse the stage 1 of a 7scenes step when there is one; TEACHER=model.onnx for a real
 #   V3 teacher, else the stand-in)
 # Each step resumes: rerunning after an interruption (even kill -9) continues from runs/NAME/last.ckpt, and a
 # finished run (time budget spent) only re-exports. Logs: runs/NAME/train.log, runs/NAME/metrics.jsonl.
@@ -59,7 +59,7 @@ for name in "${names[@]}"; do
   echo $! > "runs/$name/pid"
   wait "$(cat "runs/$name/pid")"
   if [ "$name" = 7scenes ]; then
-    rm -rf runs/7scenes-stage1 && cp -r models/7scenes runs/7scenes-stage1  # the V3 stage 2 starts here
+    rm -rf runs/7scenes-stage1 && cp -r models/7scenes runs/7scenes-stage1  # the V2 and V3 stage 2 start here
     # stage 2 of the shipped model: 85 more minutes from the stage-1 weights (fresh Adam state); model.json
     # training.init / total_iterations and init_metrics.jsonl record stage 1
     mkdir -p runs/7scenes-cont
