@@ -10,7 +10,10 @@ Weakly rectified pairs (data.kind rectified, `pseudo-rgbd rectify` output; train
 `before` is the raw pair's R_ba = R_wb^T R_wa, `after_dp` the pre-processing's residual R_b R_ba R_a^T, and
 `after` what is left once the ARN has also warped b (the whole V2 rectification: pre-processing + ARN).
 
+`--pose MODEL` scores a model folder's PoseNet rotation (pose.onnx) on the same raw pairs instead.
+
     .venv/bin/python tools/arn_residual.py CKPT [--data SEQ] [--frames 0:800] [--step 4] [--json F]
+    .venv/bin/python tools/arn_residual.py --pose models/7scenes [--data SEQ] ...
 """
 
 from __future__ import annotations
@@ -39,17 +42,30 @@ def _tensor(img: np.ndarray, w: int, h: int) -> torch.Tensor:
     return normalize_image(t)
 
 
-def raw_pairs(seq_path: str, frames: str, k: int, step: int, w: int, h: int):
+def arn_rotation(ckpt: dict):
+    """R (3x3, T_src<-tgt) of the checkpoint's ARN for two RGB uint8 images, at the training size."""
+    arn = build_arn(ARNConfig.from_dict(ckpt["config"].get("v2")))
+    arn.load_state_dict(ckpt["arn"])
+    arn.eval()
+    w, h = int(ckpt["config"]["data"]["width"]), int(ckpt["config"]["data"]["height"])
+
+    def rot(tgt: np.ndarray, src: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return rotvec_to_matrix(arn(_tensor(tgt, w, h), _tensor(src, w, h)).double()).numpy()[0]
+    return rot
+
+
+def raw_pairs(seq_path: str, frames: str, k: int, step: int):
     """(tgt, src, R_src<-tgt, None) for the pairs (t, t-k), (t, t+k) of every step-th target frame."""
     seq = list(open_sequence(seq_path, frames))
     for t in range(k, len(seq) - k, step):
         for s in (t - k, t + k):
             Tt, Ts = seq[t].pose_gt, seq[s].pose_gt
             if Tt is not None and Ts is not None:
-                yield _tensor(seq[t].image, w, h), _tensor(seq[s].image, w, h), Ts[:3, :3].T @ Tt[:3, :3], None
+                yield seq[t].image, seq[s].image, Ts[:3, :3].T @ Tt[:3, :3], None
 
 
-def rectified_pairs(folder: str, seq_path: str, w: int, h: int):
+def rectified_pairs(folder: str, seq_path: str):
     """(a', b', R_b'<-a', R_b<-a) of each weakly rectified pair, ground truth from the source sequence."""
     poses = {i: f.pose_gt for i, f in enumerate(open_sequence(seq_path, None))}
     for rec in read_pairs(folder):
@@ -58,47 +74,55 @@ def rectified_pairs(folder: str, seq_path: str, w: int, h: int):
             continue
         R_ba = Tb[:3, :3].T @ Ta[:3, :3]
         img_a, img_b, _ = load_rectified_pair(folder, rec)
-        yield _tensor(img_a, w, h), _tensor(img_b, w, h), np.asarray(rec.R_b) @ R_ba @ np.asarray(rec.R_a).T, R_ba
+        yield img_a, img_b, np.asarray(rec.R_b) @ R_ba @ np.asarray(rec.R_a).T, R_ba
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("ckpt", type=Path, help="a V2 training checkpoint (with 'arn' weights)")
+    ap.add_argument("ckpt", type=Path, nargs="?", help="a V2 training checkpoint (with 'arn' weights)")
+    ap.add_argument("--pose", type=Path, default=None, help="instead of an ARN: a model folder, whose pose.onnx "
+                    "rotation is scored on the raw pairs of --data (k = its training data.skip)")
     ap.add_argument("--data", default=None, help="source sequence with ground-truth poses (default: the "
                     "checkpoint's data.path, or for rectified pairs the source recorded in pairs.json)")
     ap.add_argument("--frames", default="0:800", help="raw pairs: frames they are drawn from (default 0:800)")
     ap.add_argument("--step", type=int, default=4, help="raw pairs: every step-th target frame (default 4)")
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args()
-    if not a.ckpt.is_file():
-        raise SystemExit(f"{a.ckpt}: no such checkpoint (expected a V2 run's last.ckpt)")
-    ck = torch.load(a.ckpt, map_location="cpu", weights_only=False)
-    if "arn" not in ck:
-        raise SystemExit(f"{a.ckpt}: no 'arn' weights (not a V2 checkpoint)")
-    cfg = ck["config"]
-    arn = build_arn(ARNConfig.from_dict(cfg.get("v2")))
-    arn.load_state_dict(ck["arn"])
-    arn.eval()
-    d = cfg["data"]
-    w, h = int(d["width"]), int(d["height"])
-    rectified = d.get("kind") == "rectified"
+    if a.pose is not None:
+        from pseudo_rgbd.learning.onnx_model import OnnxModel
+
+        model = OnnxModel(a.pose, num_threads=1)
+        d = json.loads((a.pose / "model.json").read_text())["training"]["config"]["data"]
+        source, iteration = str(a.pose), -1
+        rotation = lambda tgt, src: model.predict_pose(tgt, src)[:3, :3]  # noqa: E731
+        rectified = False
+        if not a.data and d.get("kind") == "rectified":
+            raise SystemExit(f"{a.pose}: trained on rectified pairs: pass --data SEQUENCE for the raw pairs")
+    else:
+        if a.ckpt is None or not a.ckpt.is_file():
+            raise SystemExit(f"{a.ckpt}: no such checkpoint (expected a V2 run's last.ckpt, or pass --pose MODEL)")
+        ck = torch.load(a.ckpt, map_location="cpu", weights_only=False)
+        if "arn" not in ck:
+            raise SystemExit(f"{a.ckpt}: no 'arn' weights (not a V2 checkpoint)")
+        d, source, iteration = ck["config"]["data"], str(a.ckpt), int(ck.get("iteration", -1))
+        rotation = arn_rotation(ck)
+        rectified = d.get("kind") == "rectified"
     if rectified:
         folder = resolve_path(d["path"])
         src = a.data or json.loads((Path(folder) / "pairs.json").read_text()).get("source")
         if not src:
             raise SystemExit(f"{folder}/pairs.json: field 'source' is empty: pass --data SEQUENCE")
-        pairs = rectified_pairs(folder, resolve_path(src), w, h)
+        pairs = rectified_pairs(folder, resolve_path(src))
     else:
-        pairs = raw_pairs(a.data or resolve_path(d["path"]), a.frames, int(d["skip"]), a.step, w, h)
+        pairs = raw_pairs(a.data or resolve_path(d["path"]), a.frames, int(d["skip"]), a.step)
     before, dp, after = [], [], []
-    with torch.no_grad():
-        for tgt, srcimg, R_gt, R_raw in pairs:
-            R = rotvec_to_matrix(arn(tgt, srcimg).double()).numpy()[0]
-            before.append(np.degrees(rotation_angle(R_gt if R_raw is None else R_raw)))
-            dp.append(np.degrees(rotation_angle(R_gt)))
-            after.append(np.degrees(rotation_angle(R.T @ R_gt)))
+    for tgt, srcimg, R_gt, R_raw in pairs:
+        R = rotation(tgt, srcimg)
+        before.append(np.degrees(rotation_angle(R_gt if R_raw is None else R_raw)))
+        dp.append(np.degrees(rotation_angle(R_gt)))
+        after.append(np.degrees(rotation_angle(R.T @ R_gt)))
     b, p, af = np.array(before), np.array(dp), np.array(after)
-    res = {"ckpt": str(a.ckpt), "iteration": int(ck.get("iteration", -1)), "data_kind": d.get("kind"),
+    res = {"ckpt" if a.pose is None else "pose_model": source, "iteration": iteration, "data_kind": d.get("kind"),
            "pairs": len(b), "before_mean_deg": float(b.mean()), "after_mean_deg": float(af.mean()),
            "before_median_deg": float(np.median(b)), "after_median_deg": float(np.median(af)),
            "reduction_mean": float(1 - af.mean() / b.mean())}
