@@ -67,8 +67,8 @@ def test_gt_pose_training_warps_with_the_exact_poses_and_supervises_the_pose_net
         g = batch["gt_rel"]
         ref = L.v1_loss(batch["tgt"], [batch["refs"][:, 0], batch["refs"][:, 1]], d[:2], [d[2:4], d[4:]],
                         [g[:, 0], g[:, 1]], [g[:, 2], g[:, 3]], batch["K"], __import__("dataclasses").asdict(cfg.loss))
-    np.testing.assert_allclose(float(loss["photo"]), float(ref["photo"]), rtol=1e-5)
-    assert float(loss["pose_sup"]) > 0.03  # the untrained pose net is ~0.12 m off
+    np.testing.assert_allclose(loss["photo"].detach().item(), ref["photo"].item(), rtol=1e-5)
+    assert loss["pose_sup"].detach().item() > 0.03  # the untrained pose net is ~0.12 m off
     loss["total"].backward()
     assert all(p.grad is not None for p in pnet.parameters() if p.requires_grad)
     res = T.Trainer(cfg, data=D.TrainData(ds, None, [], store.camera, "tiny-posed"), show_progress=False).run()
