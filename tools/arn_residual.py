@@ -30,16 +30,15 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 from pseudo_rgbd.geometry.transforms import rotation_angle  # noqa: E402
 from pseudo_rgbd.io.sequences import open_sequence  # noqa: E402
-from pseudo_rgbd.learning.data import resize_image, resolve_path  # noqa: E402
+from pseudo_rgbd.learning.data import resize_image, resolve_path, to_tensor  # noqa: E402
 from pseudo_rgbd.learning.networks import normalize_image  # noqa: E402
 from pseudo_rgbd.learning.v2_arn import ARNConfig, build_arn, rotvec_to_matrix  # noqa: E402
-from pseudo_rgbd.learning.v2_rectify import load_rectified_pair, read_pairs  # noqa: E402
+from pseudo_rgbd.learning.v2_rectify import gt_pair_rotations, load_rectified_pair, read_pairs  # noqa: E402
 
 
 def _tensor(img: np.ndarray, w: int, h: int) -> torch.Tensor:
     """(1,3,h,w) normalised network input of an RGB uint8 image."""
-    t = torch.from_numpy(resize_image(img, w, h)).permute(2, 0, 1).float()[None] / 255.0
-    return normalize_image(t)
+    return normalize_image(to_tensor(resize_image(img, w, h) / 255.0)[None])
 
 
 def arn_rotation(ckpt: dict):
@@ -72,9 +71,9 @@ def rectified_pairs(folder: str, seq_path: str):
         Ta, Tb = poses.get(rec.index_a), poses.get(rec.index_b)
         if Ta is None or Tb is None:
             continue
-        R_ba = Tb[:3, :3].T @ Ta[:3, :3]
+        R_ba, R_rect = gt_pair_rotations(rec, Ta, Tb)
         img_a, img_b, _ = load_rectified_pair(folder, rec)
-        yield img_a, img_b, np.asarray(rec.R_b) @ R_ba @ np.asarray(rec.R_a).T, R_ba
+        yield img_a, img_b, R_rect, R_ba
 
 
 def main() -> int:

@@ -49,7 +49,6 @@ def match_pairs(seq: Sequence, gap: int = 10, step: int = 15, n_features: int = 
     if gap < 1 or step < 1:
         raise TrajectoryError(f"--gap {gap} / --step {step}: expected positive numbers of frames")
     cam = seq.camera
-    undistort = cam is not None and cam.has_distortion
     if len(seq) <= gap:
         raise TrajectoryError(f"sequence {seq.path}: {len(seq)} frames, fewer than gap + 1 = {gap + 1}")
     from ..slam.loop.verification import match_bruteforce
@@ -80,9 +79,8 @@ def match_pairs(seq: Sequence, gap: int = 10, step: int = 15, n_features: int = 
         row = np.clip(np.rint(uv_i[:, 1]).astype(int), 0, h - 1)
         z = a.depth[row, col].astype(np.float64)
         ok = (z >= min_depth) & (z <= max_depth)
-        if undistort:
-            uv_i, uv_j = (cv2.undistortPoints(x.reshape(-1, 1, 2), cam.K, cam.dist_coeffs, P=cam.K).reshape(-1, 2)
-                          for x in (uv_i, uv_j))
+        if cam is not None:  # a no-op without distortion
+            uv_i, uv_j = cam.undistort_points(uv_i), cam.undistort_points(uv_j)
         out.append(PairMatches(a.index, b.index, a.timestamp, b.timestamp, uv_i[ok], uv_j[ok], z[ok]))
     return out
 

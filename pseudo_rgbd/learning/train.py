@@ -333,8 +333,6 @@ class Trainer:
         if cfg.model.version == "v3" and not getattr(data.train, "has_pseudo", False):
             raise ConfigError("model.version = v3: the training data has no pseudo depth for its targets "
                               "(build it with data.build_data and v3.teacher set)")
-        if arn is not None and cfg.v2.init_from_pose and not (self.init or self._resume_path()):
-            raise ConfigError("v2.init_from_pose = true: expected train.init (weights whose PoseNet the ARN starts from)")
         params = list(depth_net.parameters()) + list(pose_net.parameters())
         if arn is not None:
             params += list(arn.parameters())
@@ -342,6 +340,8 @@ class Trainer:
         lineage = None  # what the --init weights were trained for (kept in every checkpoint)
         rpath = self._resume_path()
         opt_state = None
+        if arn is not None and cfg.v2.init_from_pose and not (self.init or rpath):
+            raise ConfigError("v2.init_from_pose = true: expected train.init (weights whose PoseNet the ARN starts from)")
         if rpath is not None:
             ck = ckpt_io.load_checkpoint(rpath)
             changed = [k for k in diff_configs(TrainConfig.from_dict(ck["config"]), cfg)

@@ -463,6 +463,14 @@ def _pose_lookup(gt_poses):
     return lambda i: arr[i] if 0 <= i < len(arr) else None
 
 
+def gt_pair_rotations(pair, T_wa: np.ndarray, T_wb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R_ba, R_b'a'): the ground-truth relative rotation of a pair (T_wc poses of its frames a, b) before and
+    after its rectifying rotations (R_b'a' = R_b R_ba R_a^T).  pair: a PairRecord or a dict with R_a, R_b."""
+    d = pair if isinstance(pair, dict) else asdict(pair)
+    R_ba = np.asarray(T_wb)[:3, :3].T @ np.asarray(T_wa)[:3, :3]
+    return R_ba, np.asarray(d["R_b"]) @ R_ba @ np.asarray(d["R_a"]).T
+
+
 def residual_rotation_deg(pairs, gt_poses) -> tuple[np.ndarray, np.ndarray]:
     """Ground-truth relative rotation angle (degrees) of each pair before and after rectification.
 
@@ -477,10 +485,9 @@ def residual_rotation_deg(pairs, gt_poses) -> tuple[np.ndarray, np.ndarray]:
         Ta, Tb = get(int(d["index_a"])), get(int(d["index_b"]))
         if Ta is None or Tb is None or not (np.all(np.isfinite(Ta)) and np.all(np.isfinite(Tb))):
             continue
-        R_ba = np.asarray(Tb)[:3, :3].T @ np.asarray(Ta)[:3, :3]
-        Ra, Rb = np.asarray(d["R_a"]), np.asarray(d["R_b"])
+        R_ba, R_rect = gt_pair_rotations(d, Ta, Tb)
         before.append(rotation_angle_deg(R_ba))
-        after.append(rotation_angle_deg(Rb @ R_ba @ Ra.T))
+        after.append(rotation_angle_deg(R_rect))
     return np.asarray(before), np.asarray(after)
 
 
