@@ -12,7 +12,7 @@ from pseudo_rgbd.learning.config import TrainConfig, commented_yaml, diff_config
 from pseudo_rgbd.paths import CONFIGS_DIR
 
 # the shipped configs (drafts of other issues, e.g. 7scenes-v2.yaml, need keys the loader does not have yet)
-TRAIN_CONFIGS = [CONFIGS_DIR / "train" / f"{n}.yaml" for n in ("default", "7scenes", "kitti", "synthetic")]
+TRAIN_CONFIGS = [CONFIGS_DIR / "train" / f"{n}.yaml" for n in ("default", "7scenes-v1", "kitti", "synthetic")]
 
 
 def test_overrides_are_typed_by_the_default():

@@ -18,7 +18,7 @@ for name in full no_lg no_ms no_ma; do
   mkdir -p "$out"
   echo "[$name] train $ITERS iterations ($(date -u +%H:%M:%S))"
   # shellcheck disable=SC2086
-  $PY -m pseudo_rgbd train --config configs/train/7scenes.yaml train.out_dir=$out train.max_minutes=0 \
+  $PY -m pseudo_rgbd train --config configs/train/7scenes-v1.yaml train.out_dir=$out train.max_minutes=0 \
     train.max_iterations="$ITERS" train.preview_every=0 ${SET[$name]} --export "$out/model" >> "$out/train.log" 2>&1
   $PY -m pseudo_rgbd eval depth --model "$out/model" --data "$DATA" --frames 800:1000:5 --max-depth 10 \
     --json "$out/depth.json" --threads 1 > /dev/null

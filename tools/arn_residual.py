@@ -13,7 +13,7 @@ Weakly rectified pairs (data.kind rectified, `pseudo-rgbd rectify` output; train
 `--pose MODEL` scores a model folder's PoseNet rotation (pose.onnx) on the same raw pairs instead.
 
     .venv/bin/python tools/arn_residual.py CKPT [--data SEQ] [--frames 0:800] [--step 4] [--json F]
-    .venv/bin/python tools/arn_residual.py --pose models/7scenes [--data SEQ] ...
+    .venv/bin/python tools/arn_residual.py --pose models/7scenes-v1 [--data SEQ] ...
 """
 
 from __future__ import annotations

@@ -1,33 +1,34 @@
 #!/usr/bin/env bash
 # Train, export and evaluate the shipped models one after the other (one training at a time: the CPU is small).
-#   tools/train_shipped_models.sh [NAME ...]      (default: 7scenes kitti synthetic; also 7scenes-v2 and
-#   7scenes-v3, which reuse the stage 1 of a 7scenes step when there is one; TEACHER=model.onnx for a real
-#   V3 teacher, else the stand-in)
+#   tools/train_shipped_models.sh [NAME ...]      (default: 7scenes-v1 7scenes kitti synthetic; also 7scenes-v3;
+#   7scenes (V2) and 7scenes-v3 reuse the stage 1 of a 7scenes-v1 step when there is one; TEACHER=model.onnx for
+#   a real V3 teacher, else the stand-in)
 # Each step resumes: rerunning after an interruption (even kill -9) continues from runs/NAME/last.ckpt, and a
 # finished run (time budget spent) only re-exports. Logs: runs/NAME/train.log, runs/NAME/metrics.jsonl.
 # Outputs: models/NAME/{depth.onnx,pose.onnx,model.json,weights.pt,train_config.yaml,metrics.jsonl}
-# and, for 7scenes, models/7scenes/eval_depth_800-1000-5.json (frames 800:1000:5, median scaled, cap 10 m).
-# kitti starts from the models/7scenes weights (train.init in configs/train/kitti.yaml): train 7scenes first.
+# and, for 7scenes-v1, models/7scenes-v1/eval_depth_800-1000-5.json (frames 800:1000:5, median scaled, cap 10 m;
+# tools/compare_versions.sh writes it for all three 7-Scenes models).
+# kitti starts from the models/7scenes-v1 weights (train.init in configs/train/kitti.yaml): train 7scenes-v1 first.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 export OMP_WAIT_POLICY=PASSIVE  # measured: spinning OpenMP threads are very slow on shared cores
-# V1's stage 1 (4327 iterations of configs/train/7scenes.yaml) in runs/7scenes-stage1, the start of the V2 and
-# V3 stage 2: kept by the 7scenes step, else trained here
+# V1's stage 1 (4327 iterations of configs/train/7scenes-v1.yaml) in runs/7scenes-stage1, the start of the V2
+# and V3 stage 2: kept by the 7scenes-v1 step, else trained here
 v1_stage1() {
   if [ ! -f runs/7scenes-stage1/weights.pt ]; then
     echo "[$1] stage 1 (V1, 4327 iterations) -> runs/7scenes-stage1 ($(date -u +%H:%M:%S))"
-    $PY -m pseudo_rgbd train --config configs/train/7scenes.yaml train.out_dir=runs/7scenes-s1 \
+    $PY -m pseudo_rgbd train --config configs/train/7scenes-v1.yaml train.out_dir=runs/7scenes-s1 \
       train.max_iterations=4327 train.max_minutes=0 --export runs/7scenes-stage1 >> "runs/$1/train.log" 2>&1
   fi
 }
 names=("$@")
-[ ${#names[@]} -eq 0 ] && names=(7scenes kitti synthetic)
+[ ${#names[@]} -eq 0 ] && names=(7scenes-v1 7scenes kitti synthetic)
 for name in "${names[@]}"; do
   mkdir -p "runs/$name"
-  if [ "$name" = 7scenes-v2 ]; then
-    # V2 = V1's stage 1 (as 7scenes-v3) + a V2 stage 2 of V1's stage-2 budget (3327 iterations) whose ARN starts
-    # from the stage-1 PoseNet (v2.init_from_pose, at the PoseNet's input size)
+  if [ "$name" = 7scenes ]; then
+    # the default 7-Scenes model, V2 = V1's stage 1 (as 7scenes-v3) + a V2 stage 2 of V1's stage-2 budget (3327
+    # iterations) whose ARN starts from the stage-1 PoseNet (v2.init_from_pose, at the PoseNet's input size)
     v1_stage1 "$name"
     echo "[$name] stage 2 from runs/7scenes-stage1 -> models/$name ($(date -u +%H:%M:%S))"
     $PY -m pseudo_rgbd train --config configs/train/7scenes-v2.yaml train.init=runs/7scenes-stage1 \
@@ -58,17 +59,17 @@ for name in "${names[@]}"; do
   $PY -m pseudo_rgbd train --config "configs/train/$name.yaml" --export "models/$name" >> "runs/$name/train.log" 2>&1 &
   echo $! > "runs/$name/pid"
   wait "$(cat "runs/$name/pid")"
-  if [ "$name" = 7scenes ]; then
-    rm -rf runs/7scenes-stage1 && cp -r models/7scenes runs/7scenes-stage1  # the V2 and V3 stage 2 start here
+  if [ "$name" = 7scenes-v1 ]; then
+    rm -rf runs/7scenes-stage1 && cp -r models/7scenes-v1 runs/7scenes-stage1  # the V2 and V3 stage 2 start here
     # stage 2 of the shipped model: 85 more minutes from the stage-1 weights (fresh Adam state); model.json
     # training.init / total_iterations and init_metrics.jsonl record stage 1
-    mkdir -p runs/7scenes-cont
-    echo "[$name] stage 2 (train.init=models/7scenes) -> models/$name ($(date -u +%H:%M:%S))"
-    $PY -m pseudo_rgbd train --config configs/train/7scenes.yaml train.init=models/7scenes \
-      train.out_dir=runs/7scenes-cont train.max_minutes=85 --export models/7scenes >> runs/7scenes-cont/train.log 2>&1
+    mkdir -p runs/7scenes-v1-cont
+    echo "[$name] stage 2 (train.init=models/$name) -> models/$name ($(date -u +%H:%M:%S))"
+    $PY -m pseudo_rgbd train --config configs/train/7scenes-v1.yaml train.init=models/7scenes-v1 \
+      train.out_dir=runs/7scenes-v1-cont train.max_minutes=85 --export models/7scenes-v1 >> runs/7scenes-v1-cont/train.log 2>&1
     echo "[$name] eval depth 800:1000:5"
-    $PY -m pseudo_rgbd eval depth --model models/7scenes --data "${PSEUDO_RGBD_DATA:-../shared/data}/7scenes-redkitchen" \
-      --frames 800:1000:5 --max-depth 10 --json models/7scenes/eval_depth_800-1000-5.json --threads 1 \
+    $PY -m pseudo_rgbd eval depth --model models/7scenes-v1 --data "${PSEUDO_RGBD_DATA:-../shared/data}/7scenes-redkitchen" \
+      --frames 800:1000:5 --max-depth 10 --json models/7scenes-v1/eval_depth_800-1000-5.json --threads 1 \
       | tee "runs/$name/eval_depth.txt"
   fi
   du -sh "models/$name"

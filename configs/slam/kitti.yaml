@@ -8,7 +8,7 @@ init_from_gt: false        # start at the first ground-truth pose instead of the
 # bf: virtual stereo baseline x fx (ORB-SLAM2 "Camera.bf"). Every observation with close depth d gets the
 # extra residual uR = u - bf/d, i.e. an inverse-depth error scaled by bf: a larger bf trusts the (predicted)
 # depth more against the 2D reprojection; a smaller bf makes tracking closer to monocular.
-bf: 40.0                   # network depth (model units; models/kitti and models/7scenes both predict a median
+bf: 40.0                   # network depth (model units; models/kitti and models/7scenes-v1 both predict a median
                            # ~0.4 there): the trust of configs/slam/tum.yaml. The metric rig value below makes
                            # a few % of predicted depth error cost tens of px (KITTI 07 0-159 with models/kitti:
                            # ATE 0.632 m at 387.57, 0.451 / 0.473 m at 40, 0.512 / 0.546 m at 20)
@@ -74,9 +74,9 @@ ba_max_points: 3000        # max points in one local BA (most observed first)
 global_ba_max_points: 20000 # max points of the BA over the whole map segment after a loop (loop.yaml global_ba)
 global_ba_follow_points: 20 # a keyframe made during a global BA moves with the solved points it sees if this many, else with its parent
 # ba_depth_sigma: local BA, network depth: sigma of the uR (depth) row = this x the level sigma. Predicted depth
-# is not consistent between keyframes (models/7scenes: per-keyframe scale spread p10-p90 5.8-7.8), and BA that
+# is not consistent between keyframes (models/7scenes-v1: per-keyframe scale spread p10-p90 5.8-7.8), and BA that
 # trusts it like a sensor bends the keyframes: 10 measured ATE 0.209 -> 0.120 m (Sim(3), 7-Scenes 1000 frames,
-# models/7scenes) and 0.357 -> 0.135 m (demo room, models/synthetic) against 1 (ORB-SLAM2). KITTI keeps 10
+# models/7scenes-v1) and 0.357 -> 0.135 m (demo room, models/synthetic) against 1 (ORB-SLAM2). KITTI keeps 10
 # (tum.yaml has 100): KITTI 07 frames 0-159, models/kitti, measured 0.49 / 0.53 m at 10, 1.52 / 0.59 m at 100.
 ba_depth_sigma: 10.0
 sensor_ba_depth_sigma: 1.0 # the same with --depth sensor (metric depth: trusted as ORB-SLAM2 RGB-D)

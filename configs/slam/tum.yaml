@@ -72,9 +72,9 @@ ba_max_points: 3000        # max points in one local BA (most observed first)
 global_ba_max_points: 20000 # max points of the BA over the whole map segment after a loop (loop.yaml global_ba)
 global_ba_follow_points: 20 # a keyframe made during a global BA moves with the solved points it sees if this many, else with its parent
 # ba_depth_sigma: local BA, network depth: sigma of the uR (depth) row = this x the level sigma. Predicted depth
-# is not consistent between keyframes (models/7scenes: per-keyframe scale spread p10-p90 5.8-7.8), and BA that
+# is not consistent between keyframes (models/7scenes-v1: per-keyframe scale spread p10-p90 5.8-7.8), and BA that
 # trusts it like a sensor bends the keyframes and trades rotation for translation. 7-Scenes 1000 frames,
-# models/7scenes, ATE Sim(3): 1 (ORB-SLAM2) 0.209 / 0.262 m, 10 0.084-0.205 m (8 runs), 30 0.090-0.130 m,
+# models/7scenes-v1, ATE Sim(3): 1 (ORB-SLAM2) 0.209 / 0.262 m, 10 0.084-0.205 m (8 runs), 30 0.090-0.130 m,
 # 100 0.061-0.075 m (5 runs; estimated/true rotation 0.84 against 0.75-0.78 at 10), 300 0.061-0.084 m. At 100 the
 # depth mostly fixes the scale and BA is nearly monocular. configs/slam/kitti.yaml keeps 10 (forward motion:
 # KITTI 07 at 100 measured 1.52 / 0.59 m against 0.49 / 0.53 m).

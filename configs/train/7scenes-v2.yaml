@@ -1,10 +1,11 @@
-# SC-DepthV2 on 7-Scenes redkitchen frames 0-799 = configs/train/7scenes.yaml + the Auto-Rectify Network
+# SC-DepthV2 on 7-Scenes redkitchen frames 0-799 = configs/train/7scenes-v1.yaml + the Auto-Rectify Network
 # (thesis §4.5): model.version v2 and the section v2 (= pseudo_rgbd.learning.v2_arn.ARNConfig). The ARN is
 # trained with the depth/pose nets, stored in last.ckpt ("arn") and not exported (training only).
-#   pseudo-rgbd train --config configs/train/7scenes-v2.yaml --export models/7scenes-v2     (V2 from scratch)
+#   pseudo-rgbd train --config configs/train/7scenes-v2.yaml --export models/mine     (V2 from scratch)
 # Keys not listed take configs/train/default.yaml.
-# Committed models/7scenes-v2 (tools/train_shipped_models.sh 7scenes-v2), the budget of models/7scenes in two
-# stages as models/7scenes-v3: V1's stage 1 (configs/train/7scenes.yaml, 4327 iterations, runs/7scenes-stage1),
+# Committed models/7scenes, the default 7-Scenes model (tools/train_shipped_models.sh 7scenes; models/7scenes-v2
+# until session 15), the budget of models/7scenes-v1 in two stages as models/7scenes-v3: V1's stage 1
+# (configs/train/7scenes-v1.yaml, 4327 iterations, runs/7scenes-stage1),
 # then this config with `train.init=runs/7scenes-stage1 train.max_iterations=3327 train.max_minutes=0
 # v2.init_from_pose=true v2.input_scale=1.0`: the ARN starts as a copy of the stage-1 PoseNet (encoder, decoder
 # and its rotation outputs) and sees the pair at the PoseNet's size. Measured (session 14, frames 800:1000:5):
@@ -14,7 +15,7 @@
 # of the two removes the rotation, and L_RT / L_RC teach nothing to an ARN that predicts none.
 # Alternative to the ARN (thesis §4.4, "DP"): pre-rectify pairs with
 #   pseudo-rgbd rectify $DATA/7scenes-redkitchen --frames 0:800 --out runs/rect7s
-# and train V1 on them: pseudo-rgbd train --config configs/train/7scenes.yaml data.kind=rectified \
+# and train V1 on them: pseudo-rgbd train --config configs/train/7scenes-v1.yaml data.kind=rectified \
 #   data.path=runs/rect7s data.frames=none 'data.val_path=$DATA/7scenes-redkitchen' train.out_dir=runs/7scenes-dp
 data:
   kind: sequence  # a 7-Scenes folder read by open_sequence
@@ -52,7 +53,7 @@ v2:
   rc_min_rot: 0.02  # L_RC is constant while mean|Rot1| <= this (rad), as sc_depth_pl
   rc_random_deg: 5.0  # random mode: per-axis rotation range (deg)
 optim:
-  lr: 3.0e-4  # as configs/train/7scenes.yaml (from-scratch CPU budget)
+  lr: 3.0e-4  # as configs/train/7scenes-v1.yaml (from-scratch CPU budget)
   batch_size: 4  # snippets per iteration
 train:
   out_dir: runs/7scenes-v2  # checkpoints + metrics.jsonl + previews (git-ignored)

@@ -1,8 +1,8 @@
-# SC-DepthV3 on 7-Scenes redkitchen frames 0-799 = configs/train/7scenes.yaml + pseudo-depth losses
+# SC-DepthV3 on 7-Scenes redkitchen frames 0-799 = configs/train/7scenes-v1.yaml + pseudo-depth losses
 # (thesis ch. 5): model.version v3 and the section v3 (= pseudo_rgbd.learning.v3_losses.V3Config), with
 # auto-mask and per-pixel minimum (below). Keys not listed take configs/train/default.yaml.
-# Shipped models/7scenes-v3: two stages of the same budget as models/7scenes (tools/train_shipped_models.sh
-# 7scenes 7scenes-v3): V1's stage 1 (configs/train/7scenes.yaml, 4327 iterations, kept as runs/7scenes-stage1),
+# Shipped models/7scenes-v3: two stages of the same budget as models/7scenes-v1 (tools/train_shipped_models.sh
+# 7scenes-v1 7scenes-v3): V1's stage 1 (configs/train/7scenes-v1.yaml, 4327 iterations, kept as runs/7scenes-stage1),
 # then this config with `train.init=runs/7scenes-stage1 train.max_iterations=3327 optim.lr=1.0e-4` (V1's
 # stage-2 iterations; lr 1e-4, the thesis' rate: at 3e-4 the stage-2 validation AbsRel rose from 0.161 to 0.213
 # after 1750 iterations). Without train.init it trains V3 from scratch at the lr below.
@@ -61,7 +61,7 @@ v3:
   ern_max_dist: 20  # ... exclusive upper end
   edge_threshold: 0.1  # Sobel magnitude >= this fraction of the image maximum is an edge
 optim:
-  lr: 3.0e-4  # as configs/train/7scenes.yaml
+  lr: 3.0e-4  # as configs/train/7scenes-v1.yaml
   batch_size: 4  # snippets per iteration
 train:
   out_dir: runs/7scenes-v3  # checkpoints + metrics.jsonl + previews (git-ignored)

@@ -1,5 +1,5 @@
 # Shipped model models/kitti: SC-Depth V1, self-supervised on the 160 frames of KITTI odometry sequence 07
-# that the shared data holds (left grayscale camera, 10 Hz), starting from the models/7scenes weights (in the
+# that the shared data holds (left grayscale camera, 10 Hz), starting from the models/7scenes-v1 weights (in the
 # place of the ImageNet encoder sc_depth_pl starts from; none can be downloaded). From scratch the depth
 # collapsed to a constant (~0.22 everywhere, smoothness loss 0 by iteration 100, photometric loss flat at
 # 0.21 over 696 iterations). No GT depth exists, so validation is photometric only.
@@ -25,7 +25,7 @@ optim:
   batch_size: 4  # snippets per iteration
 train:
   out_dir: runs/kitti  # checkpoints + metrics.jsonl + previews (git-ignored)
-  init: models/7scenes  # start from the indoor model's weights (real-image features; see the header)
+  init: models/7scenes-v1  # start from the indoor model's weights (real-image features; see the header)
   max_minutes: 95  # CPU time budget (training wall time, summed over resumes)
   ckpt_every: 50  # iterations between checkpoints
   val_every: 50  # iterations between validations

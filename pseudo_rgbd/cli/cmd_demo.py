@@ -30,7 +30,7 @@ DEMO_SIZE = (320, 240)
 #   result is deterministic): ATE 1.36 / 1.40 / 1.47 / 1.60 % of the path with kf_min_frames 3 / 4 / 6 / 8
 #   (loop closed with 6), 1.50 % with 0 (137 keyframes, 340 s); threaded: 1.69 and 2.49 % (2 runs).
 # * ba_depth_sigma 30: how far local BA trusts this network's depth (configs/slam/tum.yaml has 100 for
-#   models/7scenes). Demo video, session 9 (deterministic): ATE 1.56 / 1.16 / 1.94 % of the path at 10 / 30 / 100.
+#   models/7scenes-v1). Demo video, session 9 (deterministic): ATE 1.56 / 1.16 / 1.94 % of the path at 10 / 30 / 100.
 # None is a default of configs/slam/tum.yaml: on 7-Scenes kf_weak_ratio costs accuracy and the
 # threaded mode keeps tracking real-time.
 SYNTHETIC_SLAM_SET = ["kf_weak_ratio=0.3", "local_mapping_thread=false", "kf_min_frames=6", "ba_depth_sigma=30"]

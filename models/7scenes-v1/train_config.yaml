@@ -1,4 +1,5 @@
 # training config of this model (3327 iterations)
+# (this folder was models/7scenes until session 15; paths below are those of its training)
 data:  # Where the training snippets come from and how frames are prepared.
   kind: sequence  # sequence (any open_sequence input) | sc_depth_pl (training/<scene>/*.jpg) | synthetic | rectified (pseudo-rgbd rectify output)
   path: $DATA/7scenes-redkitchen  # video file, image folder, 7-Scenes/TUM/KITTI folder or sc_depth_pl root; leading $DATA = shared data
@@ -24,7 +25,7 @@ augment:  # Augmentations applied identically to the 3 frames of a snippet; K fo
   contrast: 0.1  # colour jitter: contrast factor drawn in [1-c, 1+c]
   saturation: 0.1  # colour jitter: saturation factor drawn in [1-s, 1+s]
 model:  # Depth and pose network sizes and the depth range of the sigmoid output.
-  version: v2  # v1 (SC-Depth) | v2 (+ Auto-Rectify Network, section v2) | v3 (+ pseudo-depth losses, section v3)
+  version: v1  # v1 (SC-Depth) | v2 (+ Auto-Rectify Network, section v2) | v3 (+ pseudo-depth losses, section v3)
   num_layers: 18  # ResNet depth of both encoders (18 or 34/50 where supported)
   width: 0.25  # channel width multiplier of the encoders (1.0 = standard ResNet)
   min_depth: 0.1  # depth of sigmoid = 1 (model units)
@@ -49,16 +50,16 @@ optim:  # Adam optimiser.
   batch_size: 4  # snippets per iteration per process
   grad_clip: 0.0  # clip the global gradient norm to this (0 = off)
 train:  # Loop length, budgets, logging, checkpointing, reproducibility.
-  out_dir: runs/7scenes-v2w  # checkpoints, metrics.jsonl, previews/ go here
-  init: runs/7scenes-stage1  # start from these weights: a training checkpoint or a model folder with weights.pt
-  max_iterations: 3327  # stop after this many optimiser iterations
-  max_minutes: 0.0  # stop gracefully after this much training wall time, summed over resumes (0 = off)
+  out_dir: runs/7scenes-cont  # checkpoints, metrics.jsonl, previews/ go here
+  init: models/7scenes  # start from these weights: a training checkpoint or a model folder with weights.pt
+  max_iterations: 200000  # stop after this many optimiser iterations
+  max_minutes: 85.0  # stop gracefully after this much training wall time, summed over resumes (0 = off)
   ckpt_every: 100  # write last.ckpt every N iterations (and always at the end)
   val_every: 250  # validate every N iterations (and at the end); 0 = only at the end
   log_every: 10  # append a train record to metrics.jsonl every N iterations
   preview_every: 250  # write a colourised depth PNG every N iterations (0 = off)
   seed: 0  # seeds torch/numpy/random, the data order and the augmentations
-  num_threads: 2  # torch.set_num_threads (CPU)
+  num_threads: 1  # torch.set_num_threads (CPU)
   num_workers: 0  # DataLoader worker processes (0 = in the main process)
   device: auto  # auto (cuda if available else cpu) | cpu | cuda | cuda:N
   max_bad_steps: 20  # this many NaN/Inf losses or gradients in a row stop training with an error
@@ -70,9 +71,9 @@ val:  # Validation on held-out snippets: photometric loss, and depth metrics whe
   max_depth: 10.0  # depth metrics: ignore GT above this and cap predictions at it (metres)
 v2:  # ARN network and loss settings (config section ``v2``; thesis §4.5, weights §4.6.1).
   num_layers: 18  # ResNet depth of the ARN encoder
-  width: 0.25  # ARN encoder width multiplier (1.0 = standard ResNet-18)
+  width: 0.5  # ARN encoder width multiplier (1.0 = standard ResNet-18)
   out_scale: 0.01  # rotation output scale (as the PoseNet's x0.01)
-  input_scale: 1.0  # the image pair is resized by this before the encoder (sc_depth_pl: 0.5)
+  input_scale: 0.5  # the image pair is resized by this before the encoder (sc_depth_pl: 0.5)
   rt_weight: 0.5  # weight of L_RT (thesis 0.5)
   rc_weight: 0.1  # weight of L_RC (thesis 0.1)
   rt_margin: 0.05  # L_RT margin delta (sc_depth_pl 0.05 with elementwise; thesis 0.5 with norm)
@@ -81,18 +82,13 @@ v2:  # ARN network and loss settings (config section ``v2``; thesis §4.5, weigh
   rc_detach_target: true  # treat Rot1 as ground truth (no gradient through the target)
   rc_min_rot: 0.02  # rot1 mode: L_RC is the constant rc_min_rot while mean|Rot1| <= this (rad)
   rc_random_deg: 5.0  # random mode: per-axis rotation drawn uniformly in +-this (degrees)
-  init_from_pose: true  # with train.init (weights without an ARN): start the ARN from that PoseNet
 v3:  # SC-DepthV3 settings (config section ``v3``; thesis §5.3, weights eq. 5.13).
   teacher: ''  # pseudo-depth source: model.onnx | folder of .npy/16-bit .png | standin (tests/measurements)
   teacher_output: inverse_depth  # what the teacher outputs: depth | inverse_depth (MiDaS/DPT-like)
-  standin_noise_length: 0.0  # teacher standin only: its noise varies over this many px at 640 wide (0 = per pixel)
   normal_weight: 0.1  # gamma: normal matching loss L_N (replaces the smoothness loss)
   rank_weight: 0.1  # delta: confident depth ranking loss L_CDR (DRR)
   ern_weight: 0.1  # epsilon: edge-aware relative normal loss L_ERN
   tau: 0.15  # ranking tolerance: pairs with 1/(1+tau) < p*_a/p*_b < 1+tau are ignored
-  rank_normalize: mean  # L_CDR on depth / its image mean (scale-invariant) | zscore (standardised log depth) | none (raw, sc_depth_pl)
-  rank_form: softplus  # L_CDR phi: softplus (eq. 5.9) | log_hinge (max(0, margin - l*(log d_a - log d_b)), bounded)
-  rank_margin: 0.05  # log_hinge: log-depth margin at which an ordered pair stops contributing
   dynamic_ratio: 0.2  # lowest fraction of M_s treated as dynamic
   global_ratio: 0.1  # random global pairs per image, as a fraction of H*W
   ern_anchors: 1000  # edge anchors per image and edge map (image edges, pseudo-normal edges)

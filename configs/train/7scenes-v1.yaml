@@ -1,8 +1,10 @@
-# Shipped model models/7scenes: SC-Depth V1 trained from scratch on 7-Scenes redkitchen frames 0-799 only
-# (frames 800-999 are the held-out depth evaluation set). Sized for CPU training on a busy 2-core machine, in
-# two stages (tools/train_shipped_models.sh 7scenes): this config (70 minutes), then 85 more minutes from those
-# weights with `train.init=models/7scenes train.out_dir=runs/7scenes-cont train.max_minutes=85`. The measured
-# speed and metrics are in models/7scenes/model.json (training.init: stage 1) and its metrics logs.
+# Shipped model models/7scenes-v1: SC-Depth V1 trained from scratch on 7-Scenes redkitchen frames 0-799 only
+# (frames 800-999 are the held-out depth evaluation set), the V1 baseline of models/7scenes (V2) and
+# models/7scenes-v3, and the stage 1 of both. Sized for CPU training on a busy 2-core machine, in two stages
+# (tools/train_shipped_models.sh 7scenes-v1): this config (70 minutes), then 85 more minutes from those weights
+# with `train.init=models/7scenes-v1 train.out_dir=runs/7scenes-v1-cont train.max_minutes=85`. The measured
+# speed and metrics are in models/7scenes-v1/model.json (training.init: stage 1) and its metrics logs (the
+# folder was models/7scenes until session 15: the paths recorded in it are those of its training).
 # Keys not listed here take the defaults of configs/train/default.yaml.
 data:
   kind: sequence  # a 7-Scenes folder read by open_sequence (colour, depth in mm, poses)
@@ -24,7 +26,7 @@ optim:
   lr: 3.0e-4  # deviation from the thesis 1e-4: from-scratch training must converge within the time budget
   batch_size: 4  # snippets per iteration
 train:
-  out_dir: runs/7scenes  # checkpoints + metrics.jsonl + previews (git-ignored)
+  out_dir: runs/7scenes-v1  # checkpoints + metrics.jsonl + previews (git-ignored)
   max_minutes: 70  # CPU time budget (training wall time, summed over resumes)
   ckpt_every: 100  # iterations between checkpoints
   val_every: 250  # iterations between validations
