@@ -162,6 +162,15 @@ def test_time_budget_stops_gracefully_with_a_checkpoint(tmp_path):
     assert T.Trainer(cfg, data=tiny_data(cfg), show_progress=False).run().iteration == 1
 
 
+def test_progress_total_is_where_the_time_budget_stops_training():
+    # 2 it/s, 10 of 60 budget seconds spent at iteration 20: 100 more iterations fit
+    assert T.expected_iterations(20, 10**8, 1.0, 10.0, 2.0) == 120
+    assert T.expected_iterations(20, 50, 1.0, 10.0, 2.0) == 50  # the iteration limit comes first
+    assert T.expected_iterations(20, 500, 0.0, 10.0, 2.0) == 500  # no time budget
+    assert T.expected_iterations(20, 500, 1.0, 10.0, 0.0) == 500  # no rate measured yet
+    assert T.expected_iterations(20, 10**8, 1.0, 90.0, 2.0) == 20  # budget already spent
+
+
 def test_export_then_adapt_from_the_model_folder(tmp_path):
     from pseudo_rgbd.learning.adapt import adapt
 

@@ -194,6 +194,16 @@ def write_preview(path: Path, rgb01: np.ndarray, depth: np.ndarray) -> None:
     cv2.imwrite(str(path), np.concatenate([bgr, colorize_depth(depth)], 1))
 
 
+def expected_iterations(it: int, max_iterations: int, max_minutes: float, elapsed_s: float, it_per_s: float) -> int:
+    """Iteration count at which training will stop: max_iterations, or sooner where the time budget
+    (max_minutes of training wall time, 0 = none) runs out first at the current rate (iterations/s).
+    The progress bar's total, so that a time-budgeted run (e.g. `adapt`) shows a true ETA."""
+    if max_minutes <= 0 or it_per_s <= 0:
+        return int(max_iterations)
+    left_s = max(0.0, max_minutes * 60.0 - elapsed_s)
+    return int(min(max_iterations, it + round(it_per_s * left_s)))
+
+
 def append_jsonl(path: Path, record: dict) -> None:
     with open(path, "a") as f:
         f.write(json.dumps(record) + "\n")
@@ -513,6 +523,9 @@ class Trainer:
                                    "elapsed_s": round(elapsed(), 1), "skipped_steps": skipped}
                             append_jsonl(self.out / METRICS_NAME, rec)
                             if pbar is not None:
+                                pbar.total = max(it, expected_iterations(
+                                    it, cfg.train.max_iterations, cfg.train.max_minutes, elapsed(),
+                                    sps / (bs * dist_info.world_size)))
                                 pbar.set_postfix(loss=f"{rec['total']:.4f}", sps=f"{sps:.2f}", refresh=False)
                     if cfg.train.preview_every > 0 and it % cfg.train.preview_every == 0:
                         self._preview(depth_net, data, it)
@@ -544,6 +557,8 @@ class Trainer:
                                                        "elapsed_s": round(elapsed(), 1), "skipped_steps": skipped})
         finally:
             if pbar is not None:
+                if stop_reason == "max_minutes":  # the budget's end is the bar's end
+                    pbar.total = it
                 pbar.close()
             if old_handlers:
                 for s, h in old_handlers.items():
@@ -587,8 +602,8 @@ class Trainer:
             depth_net.train()
             pose_net.train()
         append_jsonl(self.out / METRICS_NAME, rec)
-        if self.show_progress:
-            keys = [k for k in ("val_photo", "val_total", "abs_rel", "a1") if k in rec]
+        keys = [k for k in ("val_photo", "val_total", "abs_rel", "a1") if k in rec]
+        if self.show_progress and keys:  # nothing to print without validation data (e.g. adapt)
             print("[val] it %d: %s" % (it, ", ".join(f"{k}={rec[k]:.4f}" for k in keys)), flush=True)
         barrier(self.dist)
         return rec
