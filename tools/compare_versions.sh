@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # SC-Depth V1 / V2 / V3 on 7-Scenes redkitchen (issue: V2 ARN and V3 pseudo-depth): for each shipped model,
-# models/7scenes-v1 (V1), models/7scenes (V2, the default) and models/7scenes-v3 (V3), `eval depth` on the held-out frames 800:1000:5 (median-scaled, cap 10 m) and
+# models/7scenes-v1 (V1), models/7scenes (V2, the default) and models/7scenes-v3 (V3), `eval depth` on the
+# held-out frames 800:1000:5 (median-scaled, cap 10 m) and
 # `eval consistency` (one global scale), written to models/NAME/eval_depth_800-1000-5.json and
 # eval_consistency_800-1000-5.json; then the validation AbsRel of each training log (frames 800:1000:10) at
 # equal iterations, and the trained ARN's residual rotation against the dataset poses (tools/arn_residual.py).

@@ -73,8 +73,8 @@ class DenseConfig:
 
         The lengths (voxel_size, sdf_trunc, depth_min, depth_max) are metres here; fed with depth whose
         unit is ``metres_per_unit`` metres, they are divided by it, so the map keeps its metric
-        resolution (7-Scenes with models/7scenes-v1: 1 model unit ~ 6.7 m, so 0.02 m voxels are 0.003 units;
-        left in metres they would be 13 cm voxels and a 67 cm near cut-off).
+        resolution (7-Scenes with models/7scenes: 1 model unit ~ 5.1 m, `eval depth`'s scale_mean, so 0.02 m
+        voxels are 0.004 units; left in metres they would be 10 cm voxels and a 51 cm near cut-off).
         """
         if not (metres_per_unit > 0 and np.isfinite(metres_per_unit)):
             raise ConfigError(f"dense: metres_per_unit: expected a positive number, got {metres_per_unit!r}")
