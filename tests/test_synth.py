@@ -335,3 +335,27 @@ def test_cli_synth(tmp_path, capsys):
     assert "must be even" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         cli_main(["synth", "room", "--out", str(tmp_path / "x"), "--size", "big"])
+
+
+def test_handheld_path_fast_rotation_little_translation():
+    from pseudo_rgbd.synth.paths import handheld_path
+
+    for seed in range(3):
+        P = handheld_path(300, seed)
+        assert np.allclose(P, handheld_path(300, seed))  # a pure function of (n, seed)
+        R, t = P[:, :3, :3], P[:, :3, 3]
+        step = np.rad2deg([rotation_angle(R[k].T @ R[k + 1]) for k in range(len(P) - 1)])
+        assert 1.5 <= step.mean() <= 2.0 and step.max() < 3.0  # ~1.7 deg per frame, ~50 deg/s at 30 fps
+        yaw = np.rad2deg(np.unwrap(_yaw(R)))
+        pitch = np.rad2deg(np.arcsin(-R[:, 2, 2]))
+        assert yaw.max() - yaw.min() > 60 and pitch.max() - pitch.min() > 20
+        speed = np.linalg.norm(np.diff(t, axis=0), axis=1) * 30.0
+        assert speed.mean() < 0.08 and np.ptp(t, axis=0).max() < 0.15  # a few cm/s, a few cm in all
+        assert 0.5 < np.linalg.norm(t[:, :2], axis=1).min() and np.abs(t[:, :2]).max() < 2.0  # clear of pillar, walls
+
+
+def test_handheld_sequence_renders_the_room():
+    seq = generate("handheld", 4, 80, 60, seed=1)
+    assert seq.kind == "handheld" and seq.scene.kind == "room" and seq.path.startswith("synth:handheld:")
+    f = seq[0]
+    assert f.image.shape == (60, 80, 3) and np.isfinite(f.depth).all() and 0.2 < np.median(f.depth) < 6.0

@@ -21,13 +21,14 @@ def _size(text: str) -> tuple[int, int]:
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "synth",
-        help="render a synthetic sequence (room / street) with exact depth and poses",
+        help="render a synthetic sequence (room / handheld / street) with exact depth and poses",
         description="Render a deterministic synthetic sequence with exact ground truth: 'room' (indoor, handheld "
-                    "closed loop, 30 fps) or 'street' (driving, 1 m/frame at 10 fps). Writes a TUM RGB-D folder "
+                    "closed loop, 30 fps), 'handheld' (the room, fast pan/tilt/roll from one spot, ~1.7 deg per frame) or "
+                    "'street' (driving, 1 m/frame at 10 fps). Writes a TUM RGB-D folder "
                     "(rgb/, depth/, rgb.txt, depth.txt, groundtruth.txt, cam.yaml, masks/ with --moving) and/or "
                     "video.mp4 + cam.yaml + groundtruth.txt.",
     )
-    p.add_argument("kind", choices=["room", "street"], help="scene type")
+    p.add_argument("kind", choices=["room", "handheld", "street"], help="scene type")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--frames", type=int, default=300, help="number of frames (default 300)")
     p.add_argument("--size", type=_size, default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")

@@ -4,8 +4,10 @@
     f = seq[0]                             # FrameData: image, depth (m), pose_gt (T_wc)
     seq.moving_mask(0), seq.gt_poses(), seq.camera
 
-Scenes ('room': ~6x5x3 m furnished room, handheld closed loop at 30 fps; 'street': two-lane street
-circuit with facades and parked cars, driving at 1 m/frame at 10 fps) depend only on
+Scenes ('room': ~6x5x3 m furnished room, handheld closed loop at 30 fps; 'handheld': the same room filmed
+by a person standing still and panning / tilting / rolling the camera fast, ~1.7 deg per frame with a few cm of
+hand motion; 'street': two-lane street circuit with facades and parked cars, driving at 1 m/frame at 10 fps)
+depend only on
 (kind, seed, moving_objects); the camera path on (kind, n_frames, seed). World frame z up;
 camera OpenCV (x right, y down, z forward). Default intrinsics: fx = fy = 0.78125 * width
 (250 px at 320x240), principal point cx = width/2, cy = height/2, no distortion.
@@ -20,11 +22,12 @@ import numpy as np
 from ..camera import Camera
 from ..errors import SequenceError
 from ..io.frame import FrameData, Sequence
-from .paths import room_path, street_path
+from .paths import handheld_path, room_path, street_path
 from .render import Renderer, RenderResult
 from .scene import Scene, build_scene
 
-KINDS = ("room", "street")
+KINDS = ("room", "handheld", "street")
+SCENE_OF_KIND = {"room": "room", "handheld": "room", "street": "street"}  # path kind -> scene kind
 FOCAL_PER_WIDTH = 0.78125  # default fx = fy = FOCAL_PER_WIDTH * width
 
 
@@ -37,15 +40,15 @@ def default_camera(width: int, height: int, fps: float, fx: float | None = None)
 class SynthSequence(Sequence):
     """A rendered-on-demand synthetic sequence (a pseudo_rgbd Sequence) with exact ground truth."""
 
-    def __init__(self, scene: Scene, poses: np.ndarray, camera: Camera) -> None:
+    def __init__(self, scene: Scene, poses: np.ndarray, camera: Camera, kind: str | None = None) -> None:
         super().__init__()
         self.scene = scene
-        self.kind = scene.kind
+        self.kind = kind or scene.kind  # the path kind (KINDS); scene.kind is the scene it films
         self.seed = scene.seed
         self.fps = scene.fps
         self.camera = camera
         self._poses = np.asarray(poses, np.float64)
-        self.path = f"synth:{scene.kind}:seed={scene.seed}:moving={len(scene.moving)}"
+        self.path = f"synth:{self.kind}:seed={scene.seed}:moving={len(scene.moving)}"
         self._renderer: Renderer | None = None
         self._cache: tuple[int, RenderResult] | None = None
 
@@ -94,7 +97,7 @@ class SynthSequence(Sequence):
 
 def generate(kind: str, n_frames: int, width: int = 320, height: int = 240, seed: int = 0,
              moving_objects: int = 0, fx: float | None = None) -> SynthSequence:
-    """A synthetic sequence of ``n_frames`` frames of ``kind`` ('room' | 'street') at width x height.
+    """A synthetic sequence of ``n_frames`` frames of ``kind`` ('room' | 'handheld' | 'street') at width x height.
 
     fx: focal length in pixels (fx = fy), default 0.78125 * width.
     """
@@ -108,13 +111,15 @@ def generate(kind: str, n_frames: int, width: int = 320, height: int = 240, seed
         raise SequenceError(f"synthetic sequence: fx = {fx}, expected a positive focal length in pixels")
     if moving_objects < 0:
         raise SequenceError(f"synthetic sequence: moving_objects = {moving_objects}, expected >= 0")
-    scene = build_scene(kind, seed, moving_objects)
+    scene = build_scene(SCENE_OF_KIND[kind], seed, moving_objects)
     camera = default_camera(width, height, scene.fps, fx)
     if kind == "room":
         poses = room_path(n_frames, seed)
+    elif kind == "handheld":
+        poses = handheld_path(n_frames, seed)
     else:
         poses = street_path(n_frames, seed, scene.curve, scene.fps)
-    return SynthSequence(scene, poses, camera)
+    return SynthSequence(scene, poses, camera, kind)
 
 
 from .writer import write_sequence, write_tum_folder, write_video  # noqa: E402

@@ -16,6 +16,12 @@ ROOM_MIN_RADII = (0.8, 0.56)  # smallest loop ellipse (m), keeps clear of the ce
 STREET_SPEED = 10.0  # m/s; at 10 fps 1 m per frame, as KITTI
 STREET_LANE = 1.75  # lateral offset of the camera lane right of the road centre (m)
 STREET_CAM_HEIGHT = 1.65  # m, as the KITTI camera
+HANDHELD_FPS = 30.0  # the handheld scenario films the room at 30 fps
+HANDHELD_RADIUS = 1.0  # m from the room centre (clear of the pillar, inside the moving objects' track)
+HANDHELD_SWEEP_DEG = (40.0, 16.0, 12.0)  # yaw / pitch / roll sweep amplitudes (deg); ~1.7 deg per frame
+HANDHELD_SWEEP_HZ = (0.23, 0.41, 0.33)  # ... and their frequencies (Hz): up to ~70 deg/s of pan
+HANDHELD_SHAKE_M = (0.05, 0.04, 0.025)  # x / y / z translation amplitudes (m): a few cm/s of hand motion
+HANDHELD_SHAKE_HZ = (0.11, 0.17, 0.23)
 
 
 def rot_x(a: float) -> np.ndarray:
@@ -85,6 +91,26 @@ def room_path(n_frames: int, seed: int) -> np.ndarray:
     pitch = np.deg2rad(-4.0 + 10.0 * np.sin(3 * s + ph[4]))
     roll = np.deg2rad(5.0 * np.sin(4 * s + ph[5]))
     return np.stack([_pose(camera_rotation(yaw[i], pitch[i], roll[i]), [x[i], y[i], z[i]]) for i in range(n)])
+
+
+def handheld_path(n_frames: int, seed: int) -> np.ndarray:
+    """(n,4,4) handheld fast-rotation path in the room: a person standing HANDHELD_RADIUS m from the centre
+    pans, tilts and rolls the camera fast (sinusoidal sweeps, ~1.7 deg per frame at 30 fps, up to ~70 deg/s)
+    while the hand drifts by a few cm (a few cm/s): nearly rotation-only motion, hard for monocular SLAM.
+    """
+    rng = np.random.default_rng([seed, 7])
+    n = int(n_frames)
+    t = np.arange(n) / HANDHELD_FPS
+    az = rng.uniform(0, 2 * np.pi)  # where the person stands
+    centre = np.array([HANDHELD_RADIUS * np.cos(az), HANDHELD_RADIUS * np.sin(az), 1.45])
+    heading = az + np.pi + rng.uniform(-0.6, 0.6)  # looking across the room, past the pillar
+    ph = rng.uniform(0, 2 * np.pi, 6)
+    ang = [np.deg2rad(a) * np.sin(2 * np.pi * f * t + p) for a, f, p in zip(HANDHELD_SWEEP_DEG, HANDHELD_SWEEP_HZ, ph)]
+    yaw, pitch, roll = heading + ang[0], np.deg2rad(-5.0) + ang[1], ang[2]
+    shake = np.stack([a * np.sin(2 * np.pi * f * t + p)
+                      for a, f, p in zip(HANDHELD_SHAKE_M, HANDHELD_SHAKE_HZ, ph[3:])], axis=1)
+    pos = centre + shake
+    return np.stack([_pose(camera_rotation(yaw[i], pitch[i], roll[i]), pos[i]) for i in range(n)])
 
 
 @dataclass(frozen=True)
