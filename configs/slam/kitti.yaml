@@ -50,6 +50,20 @@ view_cos_min: 0.5          # map points seen within 60 deg of their mean viewing
 # inliers), so the depth residuals of tracking reject nearly every match. On: the relocalised frame's depth is
 # scaled by that median ratio and later frames by the same gain (run.json stats depth_gain).
 reloc_depth_rescale: true
+# depth_weight: network depth only (sensor depth: off). Predicted depth is wrong where the scene is unlike the
+# network's training, and tracking that believes it bends the pose (synthetic fast-rotation handheld, seed 5,
+# models/7scenes: rotation error 0.63 deg/frame RMSE with the depth trusted as a sensor, 0.25 with this). On:
+# each frame measures how far its depth disagrees with the map at its matches (robust spread of log(map / frame
+# depth) with the median's offset, at least depth_noise_min) and each inverse-depth (uR) row gets the sigma that
+# this disagreement causes, sqrt(1 + (bf/z * spread / level sigma)^2) level sigmas: depth that agrees with the map
+# pins the pose as in ORB-SLAM2 RGB-D, depth that does not leaves tracking nearly monocular. An observation off by
+# more than 3 spreads and depth_agree_tol keeps only its 2D term (the stereo chi^2 gate would drop it whole).
+# Rescaling each frame's depth to the map instead (median ratio per frame) drifted in scale on KITTI 07
+# (gain 0.46 after 160 frames, ATE 2.9 m) and is not done; relocalisation still rescales (reloc_depth_rescale).
+depth_weight: true
+depth_weight_min_points: 20 # matches with depth needed to judge a frame's depth
+depth_agree_tol: 0.15      # relative depth error beyond which (and beyond 3 spreads) an observation is 2D only
+depth_noise_min: 0.01      # floor of the measured spread (log depth) in the uR weights
 local_kf_neighbors: 10     # covisible neighbours added per local keyframe
 max_local_keyframes: 40    # size of the local map of tracking (keyframes)
 

@@ -69,12 +69,14 @@ class PoseResult:
 
 def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarray, ur: np.ndarray,
                   inv_sigma2: np.ndarray, chi2_mono: float = 5.991, chi2_stereo: float = 7.815,
-                  rounds: int = 4, iters: int = 10) -> PoseResult:
+                  rounds: int = 4, iters: int = 10, ur_sigma: np.ndarray | None = None) -> PoseResult:
     """Motion-only BA with the points fixed (ORB-SLAM2 Optimizer::PoseOptimization), vectorised.
 
     Each round: Gauss-Newton (Huber kernel with delta^2 = chi2 threshold, dropped in the last two
     rounds) on the current inliers, then every observation is re-classified by its chi^2 against
     the 95% threshold of its dof (2 mono, 3 stereo). Left perturbation T <- Exp(dt, dw) T.
+    ur_sigma (n,): the uR row's sigma as a multiple of the level sigma (>= 1: the depth is trusted less;
+    None = 1, as ORB-SLAM2).
     """
     R = T_cw0[:3, :3].copy()
     t = T_cw0[:3, 3].copy()
@@ -83,6 +85,7 @@ def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarr
         return PoseResult(T_cw0.copy(), np.zeros(n, bool), 0)
     st = is_stereo(ur)
     stf = st.astype(np.float64)
+    rw = stf if ur_sigma is None else stf / np.maximum(np.asarray(ur_sigma, np.float64), 1e-9)  # uR row scale
     th = np.where(st, chi2_stereo, chi2_mono)
     delta = np.sqrt(th)
     obs = np.stack([uv[:, 0], uv[:, 1], np.where(st, ur, 0.0)])  # (3, n) rows u, v, uR
@@ -101,7 +104,7 @@ def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarr
         u = fx * Xc[0] * iz + cx
         np.subtract(obs[0], u, out=e[0])
         np.subtract(obs[1], fy * Xc[1] * iz + cy, out=e[1])
-        np.multiply(obs[2] - (u - bf * iz), stf, out=e[2])
+        np.multiply(obs[2] - (u - bf * iz), rw, out=e[2])
         return Xc, iz
 
     for rnd in range(rounds):
@@ -136,6 +139,8 @@ def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarr
             Jr[:, 3] = Ju[:, 3] + c * Xc[1]
             Jr[:, 4] = Ju[:, 4] - c * Xc[0]
             Jr[:, 5] = Ju[:, 5]
+            if ur_sigma is not None:
+                Jr *= rw[:, None]
             W = np.stack([w, w, w * stf])  # (3, n)
             Jw = (J * W[:, :, None]).reshape(-1, 6)
             H = Jw.T @ J2

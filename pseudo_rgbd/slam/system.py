@@ -147,7 +147,7 @@ class System:
         sensor = getattr(depth_source, "name", "") == "sensor"
         bf = cfg.sensor_bf if (sensor and cfg.sensor_bf > 0) else cfg.bf
         if sensor:  # metric sensor depth: its own trust in local BA, and no rescaling
-            cfg = cfg.replace(ba_depth_sigma=cfg.sensor_ba_depth_sigma, reloc_depth_rescale=False)
+            cfg = cfg.replace(ba_depth_sigma=cfg.sensor_ba_depth_sigma, reloc_depth_rescale=False, depth_weight=False)
             self.cfg = cfg
         self.bf = bf * self.sx
         self.th_depth_m = cfg.th_depth * bf / camera.fx  # ThDepth * b: depth units
@@ -415,7 +415,8 @@ class System:
                    "reloc_tries": self.relocalizer.n_tries,
                    "loop_error": repr(self.closer.error) if self.closer.error is not None else None,
                    "tracking_size": list(self.size), "bf": self.bf, "th_depth": self.th_depth_m,
-                   "depth_gain": round(self.tracker.depth_gain, 6)},
+                   "depth_gain": round(self.tracker.depth_gain, 6),
+                   "depth_spread": _spread_summary(self.tracker.depth_spreads)},
         )
         self._finished = res
         errors = []
@@ -427,3 +428,11 @@ class System:
                     errors.append(str(e) if isinstance(e, PseudoRGBDError) else f"{type(o).__name__}: {e!r}")
         res.stats["observer_errors"] = errors
         return res
+
+
+def _spread_summary(spreads: list[float]) -> dict | None:
+    """Median / p90 of the per-judgement depth disagreement with the map (log depth; Tracker._check_depth)."""
+    if not spreads:
+        return None
+    a = np.asarray(spreads)
+    return {"median": round(float(np.median(a)), 4), "p90": round(float(np.percentile(a, 90)), 4), "n": len(a)}

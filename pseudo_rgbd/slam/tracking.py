@@ -62,6 +62,7 @@ class Tracker:
         # network depth x this = map units; changed by relocalisation when cfg.reloc_depth_rescale (System
         # applies it to each new frame's depth and pose-net translation)
         self.depth_gain = 1.0
+        self.depth_spreads: list[float] = []  # each judged frame's depth disagreement with the map (_check_depth)
 
     # ----------------------------------------------------------------------------------------- helpers
     def _project(self, T_cw: np.ndarray, Xw: np.ndarray):
@@ -75,10 +76,50 @@ class Tracker:
         return np.stack([u, v], 1), ur, z, inside
 
     def _optimize(self, f: Frame, Xw: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Motion-only BA of f over keypoints sel with world points Xw[sel]; returns (T_cw, inlier mask over sel)."""
-        r = optimize_pose(self.K, f.T_cw, Xw[sel], f.uv[sel], f.ur[sel], self.inv_sigma2[f.octave[sel]],
-                          self.cfg.chi2_mono, self.cfg.chi2_stereo, self.cfg.pose_opt_rounds, self.cfg.pose_opt_iters)
+        """Motion-only BA of f over keypoints sel with world points Xw[sel]; returns (T_cw, inlier mask over sel).
+        The inverse-depth (uR) term is used only where f.depth_ok, with the sigmas f.ur_sigma."""
+        ur = np.where(f.depth_ok[sel], f.ur[sel], np.nan)
+        r = optimize_pose(self.K, f.T_cw, Xw[sel], f.uv[sel], ur, self.inv_sigma2[f.octave[sel]],
+                          self.cfg.chi2_mono, self.cfg.chi2_stereo, self.cfg.pose_opt_rounds, self.cfg.pose_opt_iters,
+                          ur_sigma=None if f.ur_sigma is None else f.ur_sigma[sel])
         return r.T_cw, r.inlier
+
+    def _depth_log_ratios(self, f: Frame, T_wc: np.ndarray, idx: np.ndarray, Xw: np.ndarray) -> np.ndarray:
+        """log(z of map point / f's depth) at keypoints idx matched to world points Xw, with f at T_wc (NaN where
+        either is missing): 0 where the frame's depth agrees with the map."""
+        T_cw = inv_T(T_wc)
+        z = Xw @ T_cw[2, :3] + T_cw[2, 3]
+        d = f.depth_kp[idx]
+        ok = (d > 0) & (z > 0)
+        return np.where(ok, np.log(np.where(ok, z, 1.0) / np.where(ok, d, 1.0)), np.nan)
+
+    def _check_depth(self, f: Frame, Xw_match: np.ndarray, sel: np.ndarray) -> None:
+        """Depth reliability at the current pose (cfg.depth_weight, network depth), from the disagreement of
+        log(map / frame depth) over the matches (the robust spread 1.4826 x MAD combined with the median's offset
+        from 0, at least depth_noise_min): the inverse-depth (uR) row of each observation gets
+        the sigma that a relative depth error of that spread causes, sqrt(1 + (bf/z x spread / level sigma)^2)
+        level sigmas (f.ur_sigma), and an observation whose depth is off by more than 3 spreads (and more than
+        depth_agree_tol) keeps only its 2D term (f.depth_ok). Fewer than depth_weight_min_points matches with
+        depth: unchanged (ORB-SLAM2).
+        f.depth_spread records the spread."""
+        cfg = self.cfg
+        lr = self._depth_log_ratios(f, f.T_wc, sel, Xw_match[sel])
+        has = np.isfinite(lr)
+        f.depth_ok[:] = True
+        f.ur_sigma = None
+        if has.sum() < cfg.depth_weight_min_points:
+            return
+        x = lr[has]
+        med = float(np.median(x))
+        # disagreement about agreement (0), not about the median: a depth scale off the map is unreliable too
+        spread = max(float(np.hypot(1.4826 * np.median(np.abs(x - med)), med)), cfg.depth_noise_min)
+        f.depth_spread = spread
+        self.depth_spreads.append(spread)
+        bad = has & (np.abs(np.where(has, lr, 0.0)) > max(3.0 * spread, np.log1p(cfg.depth_agree_tol)))
+        f.depth_ok[sel[bad]] = False
+        z = np.where(f.depth_kp > 0, f.depth_kp, 1.0)
+        level_sigma = self.scales[f.octave]
+        f.ur_sigma = np.sqrt(1.0 + (self.K.bf / z * spread / level_sigma) ** 2)
 
     def _refine(self, f: Frame):
         """Robust pose refinement for relocalisation: motion-only BA on (T_cw, Xw, keypoint indices), on
@@ -171,6 +212,8 @@ class Tracker:
             n_last = self._match_last_frame(f, Xw_match, 2 * cfg.search_radius_last)
         if n_last >= 3:
             sel = np.flatnonzero(np.isfinite(Xw_match[:, 0]))
+            if cfg.depth_weight:
+                self._check_depth(f, Xw_match, sel)
             T_cw, inl = self._optimize(f, Xw_match, sel)
             if inl.sum() >= 10:
                 f.T_wc = inv_T(T_cw)
@@ -339,6 +382,8 @@ class Tracker:
         sel = np.flatnonzero(np.isfinite(Xw_match[:, 0]))
         if len(sel) < 3:
             return 0
+        if cfg.depth_weight:
+            self._check_depth(f, Xw_match, sel)
         T_cw, inl = self._optimize(f, Xw_match, sel)
         f.outlier[:] = False
         f.outlier[sel[~inl]] = True
