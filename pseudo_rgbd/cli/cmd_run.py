@@ -20,8 +20,8 @@ def register(subparsers) -> None:
     )
     p.add_argument("input", help="video file, image folder, TUM RGB-D folder, KITTI sequence folder or 7-Scenes folder")
     p.add_argument("--calib", default=None, help="calibration file (default: the sequence's own)")
-    p.add_argument("--model", default=None, help="model folder models/NAME (default: models/kitti for KITTI, "
-                                                  "models/7scenes otherwise, if present)")
+    p.add_argument("--model", default=None, help="model folder models/NAME (default: models/kitti for KITTI "
+                                                  "sequences, models/7scenes for everything else)")
     p.add_argument("--depth", choices=("net", "sensor"), default="net",
                    help="depth source: the depth network (pseudo-RGBD, default) or the sequence's depth maps")
     p.add_argument("--out", default="out/run", help="output folder (default out/run)")
@@ -42,12 +42,28 @@ def register(subparsers) -> None:
                    help="Rerun visualisation: save -> OUT/recording.rrd (default), spawn a viewer, serve a "
                         "web viewer on localhost, connect to --rerun-url, or off")
     p.add_argument("--rerun-url", default=None, help="viewer URL for --rerun connect")
+    p.add_argument("--adapt", type=float, default=0.0, metavar="MINUTES",
+                   help="test-time adaptation: first fine-tune the model on INPUT itself (self-supervised, no labels) "
+                        "for MINUTES of training, write it to OUT/adapted_model and track with it; a second run "
+                        "with the same input, model and budget reuses it (default 0 = off)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
 def _is_kitti(seq) -> bool:
     return type(seq).__name__ == "KittiSequence"
+
+
+DATASET_MODELS = {"KittiSequence": "kitti", "SevenScenesSequence": "7scenes"}  # reader -> its dataset's model
+# every other input (videos, image folders, TUM folders): the model that tracks unseen video best so far. The
+# general candidate of configs/train/general.yaml did not beat models/7scenes on the synthetic fast-rotation
+# handheld (0.374 against 0.212 deg/frame) nor on KITTI 07 (11.7 against 5.4 m), so it is not shipped.
+GENERAL_MODEL = "7scenes"
+
+
+def default_model_dir(seq) -> Path:
+    """models/kitti for KITTI sequences, models/7scenes for 7-Scenes folders, else GENERAL_MODEL."""
+    return MODELS_DIR / DATASET_MODELS.get(type(seq).__name__, GENERAL_MODEL)
 
 
 LOOP_PREFIX = "loop."  # --set keys with this prefix go to the loop config
@@ -120,7 +136,22 @@ def run(args) -> int:
     elif args.depth == "sensor" and cfg.motion_model == "pose_net":
         cfg = cfg.replace(motion_model="constant_velocity")  # metric depth + network-unit pose translation
     model = None
-    model_dir = Path(args.model) if args.model else MODELS_DIR / ("kitti" if kitti else "7scenes")
+    model_dir = Path(args.model) if args.model else default_model_dir(seq)
+    if args.adapt < 0 or args.adapt != args.adapt:
+        raise ConfigError(f"--adapt {args.adapt}: expected a training budget in minutes (> 0, or 0 = off)")
+    if args.adapt and args.depth != "net":
+        raise ConfigError("--adapt: adapts the depth network; it needs --depth net (got --depth sensor)")
+    out = Path(args.out)
+    adapt_info = None
+    if args.adapt:
+        from ..learning.adapt import adapt_cached
+
+        out.mkdir(parents=True, exist_ok=True)
+        print(f"[adapt] fine-tuning {model_dir} on {args.input} for {args.adapt:g} min", file=sys.stderr)
+        model_dir, adapt_info = adapt_cached(args.input, model_dir, out / "adapted_model", args.adapt,
+                                             calib=args.calib, frames=args.frames)
+        print(f"[adapt] {'reused' if adapt_info['reused'] else 'wrote'} {model_dir} "
+              f"({adapt_info['iterations']} iterations)", file=sys.stderr)
     need_model = args.depth == "net" or cfg.motion_model == "pose_net"
     if need_model:
         if (model_dir / "model.json").is_file() or args.depth == "net":
@@ -144,7 +175,6 @@ def run(args) -> int:
         why = "has no pose network (pose.onnx)" if model is not None else "has no model (model.json not found)"
         raise ModelError(f"--motion pose_net: model folder {model_dir} {why}; use --motion constant_velocity or "
                          "--model with a pose network")
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     system = System(seq.camera, cfg, depth, motion, total_frames=len(seq), loop_cfg=loop_cfg,
                     loop_closing=not args.no_loop)
@@ -159,7 +189,7 @@ def run(args) -> int:
     extra = {"input": str(args.input), "config": str(cfg_path), "depth": args.depth,
              "model": str(model_dir) if model is not None else None, "motion_model": motion.kind,
              "loop_closing": not args.no_loop, "slam_config": system.cfg.to_dict(),
-             "loop_config": dataclasses.asdict(loop_cfg)}
+             "loop_config": dataclasses.asdict(loop_cfg), "adapt": adapt_info}
 
     old_term = _stop_on_sigterm()
     try:

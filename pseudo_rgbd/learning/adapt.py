@@ -6,8 +6,10 @@ config; only the data, the time budget and the output change. Interrupted runs r
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import time
 from pathlib import Path
 
 from ..errors import ConfigError, ModelError
@@ -34,22 +36,65 @@ def init_config(init: str | Path) -> TrainConfig:
     return c
 
 
+EXPORT_RESERVE_S = 20.0  # of adapt's budget, kept for the ONNX export and its check (measured 5-15 s here)
+
+
 def adapt(input_path: str, init: str, out: str, minutes: float, calib: str | None = None, frames: str | None = None,
           skip: int | None = None, lr: float | None = None, work_dir: str | None = None, device: str | None = None,
           overrides=()) -> tuple[TrainResult, dict]:
-    """Fine-tune ``init`` on ``input_path`` for ``minutes`` of training and export to ``out``; (result, model.json)."""
+    """Fine-tune ``init`` on ``input_path`` and export to ``out``; (result, model.json). ``minutes`` bounds the
+    whole call: reading the frames, training (at most ``minutes`` of it, summed over resumes) and the export."""
     if not (minutes > 0 and math.isfinite(minutes)):  # the budget is the only stop (max_iterations is unbounded)
         raise ConfigError(f"adapt --minutes {minutes}: expected a time budget above 0 minutes")
+    deadline = time.monotonic() + max(0.0, minutes * 60.0 - EXPORT_RESERVE_S)
     base = init_config(init)
     work = work_dir or str(Path("runs") / f"adapt-{Path(out).name}")
     ov = ["data.kind=sequence", f"data.path={input_path}", f"data.calib={calib or 'none'}",
           f"data.frames={frames or 'none'}", "data.val_path=none", "data.val_frames=none",
           f"train.max_minutes={minutes}", "train.max_iterations=100000000", f"train.out_dir={work}",
-          f"train.init={init}", "train.val_every=0", "train.ckpt_every=100", "train.preview_every=0"]
+          f"train.init={init}", "train.val_every=0", "train.ckpt_every=100", "train.preview_every=0",
+          "train.pose_source=net"]  # no labels on the user's video: self-supervised, whatever the init used
     if skip is not None:
         ov.append(f"data.skip={skip}")
     ov.append(f"optim.lr={lr if lr is not None else 1e-4}")
     cfg = base.with_overrides(ov + list(overrides))
-    res = train(cfg, resume="auto", device=device, init=init)
+    res = train(cfg, resume="auto", device=device, init=init, deadline=deadline)
     meta = export_trained(res.checkpoint, out)
     return res, meta
+
+
+ADAPT_RECORD = "adapt.json"  # written into an adapted model folder: what it was adapted on, for reuse
+
+
+def adapt_cached(input_path: str, init: str | Path, out: str | Path, minutes: float, calib: str | None = None,
+                 frames: str | None = None, work_dir: str | Path | None = None,
+                 device: str | None = None) -> tuple[Path, dict]:
+    """``adapt`` for ``run --adapt``: fine-tune ``init`` on the input unless ``out`` already holds a model
+    adapted on the same input, frames, calibration, init model and budget (then it is reused as it is).
+
+    An interrupted adaptation resumes from ``work_dir/last.ckpt`` (the budget is summed over resumes).
+    Returns (model folder, record); the record (``out/adapt.json``) says what was trained and how long.
+    """
+    out = Path(out)
+    want = {"input": str(Path(input_path).resolve()), "init": str(Path(init).resolve()), "minutes": float(minutes),
+            "frames": frames, "calib": str(Path(calib).resolve()) if calib else None}
+    rec_path = out / ADAPT_RECORD
+    if rec_path.is_file() and (out / "model.json").is_file():
+        try:
+            rec = json.loads(rec_path.read_text())
+        except (OSError, ValueError):
+            rec = {}
+        if all(rec.get(k) == v for k, v in want.items()):
+            return out, {**rec, "reused": True, "wall_s": 0.0}
+    if work_dir is None:  # one checkpoint folder per (input, init, frames, calib): never resume another's
+        key = hashlib.sha1(json.dumps({k: v for k, v in want.items() if k != "minutes"}, sort_keys=True).encode())
+        work_dir = out.parent / f"adapt_work-{key.hexdigest()[:8]}"
+    t0 = time.perf_counter()
+    res, _ = adapt(input_path, str(init), str(out), minutes, calib=calib, frames=frames, work_dir=str(work_dir),
+                   device=device)
+    rec = {**want, "iterations": int(res.iteration), "stop_reason": res.stop_reason,
+           "samples_per_s": round(float(res.samples_per_s), 3), "train_s": round(float(res.elapsed_s), 1)}
+    tmp = rec_path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(rec, indent=2) + "\n")
+    tmp.replace(rec_path)
+    return out, {**rec, "reused": False, "wall_s": round(time.perf_counter() - t0, 1)}

@@ -293,8 +293,10 @@ class Trainer:
     """
 
     def __init__(self, cfg: TrainConfig, resume="auto", device: str | None = None, data: TrainData | None = None,
-                 dist_info: DistInfo | None = None, init: str | None = None, show_progress: bool = True):
+                 dist_info: DistInfo | None = None, init: str | None = None, show_progress: bool = True,
+                 deadline: float | None = None):
         self.cfg = cfg
+        self.deadline = deadline  # time.monotonic() at which training stops like at max_minutes (None = none)
         self.out = Path(cfg.train.out_dir)
         self.resume = resume
         self.device = select_device(device or cfg.train.device)
@@ -540,6 +542,7 @@ class Trainer:
                         save(state["metrics"])
                     stop = it >= cfg.train.max_iterations
                     timeup = cfg.train.max_minutes > 0 and elapsed() >= cfg.train.max_minutes * 60
+                    timeup = timeup or (self.deadline is not None and time.monotonic() >= self.deadline)
                     sig = any_true(self._stop_signal, dist_info, dev)
                     timeup = any_true(timeup, dist_info, dev)
                     if stop or timeup or sig:
@@ -648,9 +651,10 @@ class Trainer:
 
 
 def train(cfg: TrainConfig, resume="auto", device: str | None = None, init: str | None = None,
-          show_progress: bool = True) -> TrainResult:
-    """Run a training configuration (single process, or one rank under torchrun)."""
-    t = Trainer(cfg, resume=resume, device=device, init=init, show_progress=show_progress)
+          show_progress: bool = True, deadline: float | None = None) -> TrainResult:
+    """Run a training configuration (single process, or one rank under torchrun); deadline: a time.monotonic()
+    value at which training stops as at max_minutes (adapt's budget for loading + training)."""
+    t = Trainer(cfg, resume=resume, device=device, init=init, show_progress=show_progress, deadline=deadline)
     try:
         return t.run()
     finally:

@@ -1,0 +1,72 @@
+"""`run --adapt MINUTES`: test-time adaptation on the input before tracking, reused by a second run; the
+default model of each input kind."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from pseudo_rgbd.cli.cmd_run import GENERAL_MODEL, default_model_dir
+from pseudo_rgbd.cli.main import main
+from pseudo_rgbd.io.sequences import open_sequence
+from pseudo_rgbd.paths import MODELS_DIR
+
+
+@pytest.fixture(scope="module")
+def video(tmp_path_factory):
+    """A 16-frame synthetic room video (320x240) with its cam.yaml."""
+    out = tmp_path_factory.mktemp("room")
+    assert main(["synth", "room", "--out", str(out), "--frames", "16", "--format", "video"]) == 0
+    return out
+
+
+def _run(video, out, *extra):
+    return main(["run", str(video / "video.mp4"), "--calib", str(video / "cam.yaml"), "--model",
+                 str(MODELS_DIR / "synthetic"), "--out", str(out), "--no-progress", "--no-dense", "--rerun", "off",
+                 "--no-loop", *extra])
+
+
+def test_adapt_in_run_trains_writes_and_reuses_the_adapted_model(video, tmp_path):
+    out = tmp_path / "run"
+    assert _run(video, out, "--adapt", "0.02") == 0
+    model = out / "adapted_model"
+    for name in ("depth.onnx", "pose.onnx", "model.json", "weights.pt", "adapt.json"):
+        assert (model / name).is_file(), name
+    info = json.loads((out / "run.json").read_text())
+    assert info["model"] == str(model)
+    first = info["adapt"]
+    assert first["reused"] is False and first["iterations"] >= 1 and first["stop_reason"] == "max_minutes"
+    assert first["input"] == str((video / "video.mp4").resolve())
+    assert first["init"] == str((MODELS_DIR / "synthetic").resolve())
+    meta = json.loads((model / "model.json").read_text())
+    assert meta["training"]["config"]["data"]["path"] == str(video / "video.mp4")  # trained on the input itself
+    assert info["frames"] == 16
+    stamp = (model / "depth.onnx").stat().st_mtime_ns
+
+    # the same input, model and budget: the adapted model is reused, not trained again
+    assert _run(video, out, "--adapt", "0.02") == 0
+    again = json.loads((out / "run.json").read_text())["adapt"]
+    assert again["reused"] is True and again["iterations"] == first["iterations"]
+    assert (model / "depth.onnx").stat().st_mtime_ns == stamp
+
+    # another budget adapts again (resuming the same checkpoint folder)
+    assert _run(video, out, "--adapt", "0.04") == 0
+    more = json.loads((out / "run.json").read_text())["adapt"]
+    assert more["reused"] is False and more["iterations"] > first["iterations"]
+
+
+def test_adapt_in_run_rejects_bad_budgets_and_sensor_depth(video, tmp_path, capsys):
+    assert _run(video, tmp_path / "a", "--adapt", "-1") == 1
+    assert "--adapt -1.0: expected a training budget in minutes" in capsys.readouterr().err
+    assert _run(video, tmp_path / "b", "--adapt", "1", "--depth", "sensor") == 1
+    assert "--adapt: adapts the depth network; it needs --depth net" in capsys.readouterr().err
+    assert not (tmp_path / "b" / "adapted_model").exists()
+
+
+def test_default_model_by_input_kind(video, sevenscenes_dir, kitti_dir):
+    assert default_model_dir(open_sequence(str(video / "video.mp4"), None, str(video / "cam.yaml"))) == \
+        MODELS_DIR / GENERAL_MODEL
+    assert default_model_dir(open_sequence(str(sevenscenes_dir), "0:2")) == MODELS_DIR / "7scenes"
+    assert default_model_dir(open_sequence(str(kitti_dir / "sequences" / "07"), "0:2")) == \
+        MODELS_DIR / "kitti"
