@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 
+import numpy as np
 import pytest
 import yaml
 
@@ -99,3 +100,33 @@ def test_shipped_configs_load_and_comment_each_key_once(path):
         assert "#" in ln, f"{path.name}: key {key} has no comment"
         seen.append(key)
     assert len(seen) == len(set(seen)), f"{path.name}: a key appears twice"
+
+
+def test_mix_of_sources_builds_each_with_its_own_settings():
+    from pseudo_rgbd.learning import data as D
+    from pseudo_rgbd.learning.config import validate
+
+    src = [{"kind": "synthetic", "synth_kind": "room", "synth_frames": 6, "synth_seeds": [1, 2], "skip": 1,
+            "synth_val_seed": 100, "synth_focal": [0.5, 1.0]},
+           {"kind": "synthetic", "synth_kind": "street", "synth_frames": 8, "synth_seeds": [3], "skip": 2,
+            "synth_val_seed": 101}]
+    cfg = TrainConfig.from_dict({"data": {"kind": "mix", "width": 64, "height": 64, "static_threshold": 0,
+                                          "sources": src}, "val": {"max_snippets": 2}})
+    td = D.build_data(cfg)
+    stores = td.train.stores
+    assert [s.name for s in stores] == ["synth:room:seed=1:moving=0", "synth:room:seed=2:moving=0",
+                                        "synth:street:seed=3:moving=0"]
+    assert [s.camera.fx for s in stores] == [32.0, 64.0, 0.78125 * 64]  # synth_focal cycles over the seeds
+    per_store = np.bincount([i for i, _ in td.train.snippets])
+    assert per_store.tolist() == [4, 4, 4]  # k = 1 in the rooms (6 frames), k = 2 in the street (8 frames)
+    assert len(td.val.snippets) == 4 and len(td.depth_items) == 4  # each source's validation seed, exact depth
+    bad = TrainConfig()
+    bad.data.kind = "mix"
+    with pytest.raises(ConfigError, match="data.sources' is empty"):
+        validate(bad)
+    bad.data.sources = [{"kind": "synthetic", "width": 32}]
+    with pytest.raises(ConfigError, match=r"data.sources\[0\].width': unknown"):
+        validate(bad)
+    bad.data.sources = [{"kind": "mix"}]
+    with pytest.raises(ConfigError, match=r"data.sources\[0\]': expected a mapping with kind"):
+        validate(bad)

@@ -3,7 +3,7 @@
 # Use: pseudo-rgbd train --config configs/train/NAME.yaml [section.key=value ...]; NAME.yaml files list only
 # the keys they change. Quote frame specs ("0:800"): YAML 1.1 reads 1:30 as the number 90.
 data:  # Where the training snippets come from and how frames are prepared.
-  kind: sequence  # sequence (any open_sequence input) | sc_depth_pl (training/<scene>/*.jpg) | synthetic | rectified (pseudo-rgbd rectify output)
+  kind: sequence  # sequence (any open_sequence input) | sc_depth_pl (training/<scene>/*.jpg) | synthetic | rectified (pseudo-rgbd rectify output) | mix (the list data.sources)
   path: ''  # video file, image folder, 7-Scenes/TUM/KITTI folder or sc_depth_pl root; leading $DATA = shared data
   calib: null  # calibration file (--calib), needed for a plain video/image folder
   frames: null  # training frames START:STOP:STEP of the sequence (None = all)
@@ -19,6 +19,8 @@ data:  # Where the training snippets come from and how frames are prepared.
   synth_seeds: [1, 2, 3]  # synthetic: training seeds (demo uses 0)
   synth_val_seed: 100  # synthetic: seed of the validation sequence
   synth_moving: 0  # synthetic: independently moving objects in every generated sequence
+  synth_focal: []  # synthetic: fx / width of each seed in turn (cycled; [] = 0.78125)
+  sources: []  # mix: one mapping of data.* keys per source (kind, path, frames, synth_*, skip ...); width/height/static_threshold/preload are the mix's own
 augment:  # Augmentations applied identically to the 3 frames of a snippet; K follows the image.
   enabled: true  # master switch (validation never augments)
   scale_max: 1.15  # random up-scale in [1, scale_max] then random crop back to the training size

@@ -35,7 +35,7 @@ VERSIONS = ("v1", "v2", "v3")
 class DataConfig:
     """Where the training snippets come from and how frames are prepared."""
 
-    kind: str = "sequence"  # sequence (any open_sequence input) | sc_depth_pl (training/<scene>/*.jpg) | synthetic | rectified (pseudo-rgbd rectify output)
+    kind: str = "sequence"  # sequence (any open_sequence input) | sc_depth_pl (training/<scene>/*.jpg) | synthetic | rectified (pseudo-rgbd rectify output) | mix (the list data.sources)
     path: str = ""  # video file, image folder, 7-Scenes/TUM/KITTI folder or sc_depth_pl root; leading $DATA = shared data
     calib: str | None = None  # calibration file (--calib), needed for a plain video/image folder
     frames: str | None = None  # training frames START:STOP:STEP of the sequence (None = all)
@@ -51,6 +51,8 @@ class DataConfig:
     synth_seeds: list = field(default_factory=lambda: [1, 2, 3])  # synthetic: training seeds (demo uses 0)
     synth_val_seed: int = 100  # synthetic: seed of the validation sequence
     synth_moving: int = 0  # synthetic: independently moving objects in every generated sequence
+    synth_focal: list = field(default_factory=list)  # synthetic: fx / width of each seed in turn (cycled; [] = 0.78125)
+    sources: list = field(default_factory=list)  # mix: one mapping of data.* keys per source (kind, path, frames, synth_*, skip ...); width/height/static_threshold/preload are the mix's own
 
 
 @dataclass
@@ -200,6 +202,19 @@ def validate(cfg: TrainConfig, source: str = "config") -> None:
         val = getattr(getattr(cfg, sec), name)
         if val not in choices:
             raise ConfigError(f"{source}: key '{key}' = {val!r}: expected one of {', '.join(choices)}")
+    if cfg.data.kind == "mix":
+        shared = {"kind", "width", "height", "static_threshold", "preload", "sources"}
+        names = {f.name for f in dataclasses.fields(DataConfig)} - shared
+        if not cfg.data.sources:
+            raise ConfigError(f"{source}: key 'data.sources' is empty: data.kind = mix needs a list of sources")
+        for i, src in enumerate(cfg.data.sources):
+            if not isinstance(src, dict) or src.get("kind") not in ("sequence", "sc_depth_pl", "synthetic"):
+                raise ConfigError(f"{source}: key 'data.sources[{i}]': expected a mapping with kind sequence, "
+                                  "sc_depth_pl or synthetic")
+            bad = sorted(set(src) - names - {"kind"})
+            if bad:
+                raise ConfigError(f"{source}: key 'data.sources[{i}].{bad[0]}': unknown; expected data.* keys other "
+                                  f"than {', '.join(sorted(shared - {'kind'}))}")
     if cfg.optim.batch_size < 1:
         raise ConfigError(f"{source}: key 'optim.batch_size' = {cfg.optim.batch_size}: expected at least 1 snippet "
                           "per batch")

@@ -12,7 +12,10 @@ Sources (``data.kind``):
                     §4.4): each rotation-free pair (a, b) with its own K becomes the snippet (b, a, b), i.e.
                     target a with the single reference b used twice (the loss equals the one-reference loss);
                     ``data.frames`` selects pairs by position; validation snippets come from ``data.val_path``
-                    (a sequence) and ``data.val_frames`` if both are set.
+                    (a sequence) and ``data.val_frames`` if both are set;
+  * ``mix``         several of the above at once (``data.sources``: a list of data.* mappings, each with its own
+                    kind), all resized to the mix's ``data.width`` x ``data.height``; e.g. synthetic rooms and
+                    streets beside real video for a general model (configs/train/general.yaml).
 
 Every frame is undistorted if its camera has distortion, resized to the training size (``data.width`` x
 ``data.height``, K scaled by ``Camera.scaled``) once, and kept in memory (``data.preload``) as uint8.
@@ -33,6 +36,7 @@ Determinism: the sampler yields ``(snippet index, augmentation seed)`` pairs; th
 
 from __future__ import annotations
 
+import dataclasses
 import glob
 import os
 from dataclasses import dataclass, field
@@ -532,6 +536,38 @@ def build_data(cfg: TrainConfig, rank: int = 0) -> TrainData:
             vsnippets.extend((len(vstores) - 1, s) for s in va_sn)
             depth_items.extend(_depth_items(va_store, va_sn))
 
+    if d.kind == "mix":
+        for src in d.sources:
+            sub = dataclasses.replace(cfg, data=_source_config(d, src))
+            _build_source(sub, add, depth_items, teacher_for)
+    else:
+        _build_source(cfg, add, depth_items, teacher_for)
+    if not snippets:
+        raise ConfigError(
+            f"data: no training snippets (kind={d.kind}, path={d.path!r}, frames={d.frames!r}, skip={d.skip}, "
+            f"static_threshold={d.static_threshold})")
+    train = SnippetDataset(stores, snippets, cfg.augment)
+    val = SnippetDataset(vstores, vsnippets, None) if vsnippets else None
+    desc = (f"{len(snippets)} train snippets from {len(stores)} sequence(s), {len(vsnippets)} val snippets, "
+            f"{len(depth_items)} val depth images, {d.width}x{d.height}, k={d.skip}")
+    if cfg.model.version == "v3":
+        desc += f", pseudo depth from {teacher_for.description}"
+    return TrainData(train, val, depth_items, stores[0].camera, desc)
+
+
+def _source_config(d: DataConfig, src: dict) -> DataConfig:
+    """The DataConfig of mix source i: the source's keys over the defaults, with the mix's size and filters."""
+    base = DataConfig()
+    kw = {f.name: getattr(base, f.name) for f in dataclasses.fields(DataConfig)}
+    kw.update(src)
+    kw.update(width=d.width, height=d.height, static_threshold=d.static_threshold, preload=d.preload, sources=[])
+    return DataConfig(**kw)
+
+
+def _build_source(cfg: TrainConfig, add, depth_items: list, teacher_for) -> None:
+    """Add the training / validation sets of one source (cfg.data.kind: sequence | sc_depth_pl | rectified |
+    synthetic) through ``add``."""
+    d = cfg.data
     if d.kind == "sequence":
         if not d.path:
             raise ConfigError("data.path: expected a video file, image folder or dataset folder")
@@ -551,26 +587,16 @@ def build_data(cfg: TrainConfig, rank: int = 0) -> TrainData:
             from ..synth import generate
         except ImportError as e:
             raise ConfigError(f"data.kind=synthetic needs pseudo_rgbd.synth.generate ({e})") from None
-        for s in list(d.synth_seeds) + [d.synth_val_seed]:
-            seq = _synth_sequence(generate, d, int(s))
+        for j, s in enumerate(list(d.synth_seeds) + [d.synth_val_seed]):
+            focal = d.synth_focal[j % len(d.synth_focal)] if d.synth_focal else None
+            seq = _synth_sequence(generate, d, int(s), focal)
             if s == d.synth_val_seed:
                 n = seq._num_frames()
                 add(*_sequence_sets(seq, False, f"0:{n}", cfg))
             else:
                 add(*_sequence_sets(seq, None, None, cfg, teacher_for()))
     else:
-        raise ConfigError(f"data.kind = '{d.kind}': expected sequence, sc_depth_pl, synthetic or rectified")
-    if not snippets:
-        raise ConfigError(
-            f"data: no training snippets (kind={d.kind}, path={d.path!r}, frames={d.frames!r}, skip={d.skip}, "
-            f"static_threshold={d.static_threshold})")
-    train = SnippetDataset(stores, snippets, cfg.augment)
-    val = SnippetDataset(vstores, vsnippets, None) if vsnippets else None
-    desc = (f"{len(snippets)} train snippets from {len(stores)} sequence(s), {len(vsnippets)} val snippets, "
-            f"{len(depth_items)} val depth images, {d.width}x{d.height}, k={d.skip}")
-    if cfg.model.version == "v3":
-        desc += f", pseudo depth from {teacher_for.description}"
-    return TrainData(train, val, depth_items, stores[0].camera, desc)
+        raise ConfigError(f"data.kind = '{d.kind}': expected sequence, sc_depth_pl, synthetic, rectified or mix")
 
 
 class TeacherFactory:
@@ -640,9 +666,11 @@ def _build_rectified(cfg: TrainConfig, add) -> None:
         add(*_sequence_sets(_open(d.val_path, None, d.calib), False, d.val_frames, cfg))
 
 
-def _synth_sequence(generate, d: DataConfig, seed: int) -> Sequence:
-    """Adapt the synth generator's output (a Sequence, or a dict/obj with images/camera) to a Sequence."""
-    out = generate(d.synth_kind, d.synth_frames, d.width, d.height, seed, moving_objects=int(d.synth_moving))
+def _synth_sequence(generate, d: DataConfig, seed: int, focal: float | None = None) -> Sequence:
+    """Adapt the synth generator's output (a Sequence, or a dict/obj with images/camera) to a Sequence.
+    focal: fx / width (None = the generator's default)."""
+    kw = {"fx": float(focal) * d.width} if focal else {}
+    out = generate(d.synth_kind, d.synth_frames, d.width, d.height, seed, moving_objects=int(d.synth_moving), **kw)
     if isinstance(out, Sequence):
         return out
     get = (lambda k: out.get(k)) if isinstance(out, dict) else (lambda k: getattr(out, k, None))
