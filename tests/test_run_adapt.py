@@ -50,15 +50,21 @@ def test_adapt_in_run_trains_writes_and_reuses_the_adapted_model(video, tmp_path
     assert again["reused"] is True and again["iterations"] == first["iterations"]
     assert (model / "depth.onnx").stat().st_mtime_ns == stamp
 
-    # another budget adapts again (resuming the same checkpoint folder)
+    # another budget adapts again (its own checkpoint folder), and a changed input is not reused either
     assert _run(video, out, "--adapt", "0.04") == 0
     more = json.loads((out / "run.json").read_text())["adapt"]
-    assert more["reused"] is False and more["iterations"] > first["iterations"]
+    assert more["reused"] is False and more["iterations"] >= 1 and more["minutes"] == 0.04
+    assert len(list(out.glob("adapt_work-*"))) == 2
+    (video / "video.mp4").touch()
+    assert _run(video, out, "--adapt", "0.04") == 0
+    assert json.loads((out / "run.json").read_text())["adapt"]["reused"] is False
 
 
 def test_adapt_in_run_rejects_bad_budgets_and_sensor_depth(video, tmp_path, capsys):
     assert _run(video, tmp_path / "a", "--adapt", "-1") == 1
-    assert "--adapt -1.0: expected a training budget in minutes" in capsys.readouterr().err
+    assert "--adapt -1: expected a training budget in minutes" in capsys.readouterr().err
+    assert _run(video, tmp_path / "a", "--adapt", "inf") == 1
+    assert "--adapt inf: expected a training budget in minutes" in capsys.readouterr().err
     assert _run(video, tmp_path / "b", "--adapt", "1", "--depth", "sensor") == 1
     assert "--adapt: adapts the depth network; it needs --depth net" in capsys.readouterr().err
     assert not (tmp_path / "b" / "adapted_model").exists()

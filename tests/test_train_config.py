@@ -13,7 +13,7 @@ from pseudo_rgbd.learning.config import TrainConfig, commented_yaml, diff_config
 from pseudo_rgbd.paths import CONFIGS_DIR
 
 # the shipped configs (drafts of other issues, e.g. 7scenes-v2.yaml, need keys the loader does not have yet)
-TRAIN_CONFIGS = [CONFIGS_DIR / "train" / f"{n}.yaml" for n in ("default", "7scenes-v1", "kitti", "synthetic")]
+TRAIN_CONFIGS = [CONFIGS_DIR / "train" / f"{n}.yaml" for n in ("default", "7scenes-v1", "kitti", "synthetic", "general")]
 
 
 def test_overrides_are_typed_by_the_default():
@@ -89,13 +89,20 @@ def test_shipped_configs_load_and_comment_each_key_once(path):
     assert cfg.data.width % 32 == 0 and cfg.data.height % 32 == 0
     seen = []
     section = None
+    list_indent = None  # inside a list of mappings (data.sources): its items are documented by their own comments
     for ln in path.read_text().splitlines():
+        if list_indent is not None and (len(ln) - len(ln.lstrip()) > list_indent or not ln.strip()):
+            assert "#" in ln or not ln.strip() or ln.rstrip().endswith(","), f"{path.name}: list item without comment"
+            continue
+        list_indent = None
         m = re.match(r"^(\s*)(\w+):", ln)
         if not m:
             continue
         if not m.group(1):
             section = m.group(2)
             continue
+        if ln.split("#")[0].strip().endswith(":"):
+            list_indent = len(m.group(1))
         key = f"{section}.{m.group(2)}"
         assert "#" in ln, f"{path.name}: key {key} has no comment"
         seen.append(key)
@@ -124,9 +131,12 @@ def test_mix_of_sources_builds_each_with_its_own_settings():
     bad.data.kind = "mix"
     with pytest.raises(ConfigError, match="data.sources' is empty"):
         validate(bad)
-    bad.data.sources = [{"kind": "synthetic", "width": 32}]
-    with pytest.raises(ConfigError, match=r"data.sources\[0\].width': unknown"):
-        validate(bad)
-    bad.data.sources = [{"kind": "mix"}]
-    with pytest.raises(ConfigError, match=r"data.sources\[0\]': expected a mapping with kind"):
-        validate(bad)
+    for src, msg in [({"kind": "synthetic", "width": 32}, r"data.sources\[0\].width': set by the mix"),
+                     ({"kind": "mix"}, r"data.sources\[0\]': expected a mapping with kind .* \(got 'mix'\)"),
+                     ({"kind": "sequence", "frames": 90}, r"data.sources\[0\].frames' = 90: expected a quoted string"),
+                     ({"kind": "sequence", "skip": 0}, r"data.sources\[0\].skip' = 0: expected >= 1"),
+                     ({"kind": "synthetic", "bogus": 1}, r"unknown key 'data.sources\[0\].bogus'"),
+                     ({"kind": "synthetic", "synth_focal": [0.5, 0]}, r"data.sources\[0\].synth_focal\[1\]' = 0")]:
+        bad.data.sources = [src]
+        with pytest.raises(ConfigError, match=msg):
+            validate(bad)

@@ -18,7 +18,7 @@ data:
   width: 192  # 3:2, between 4:3 indoor cameras and 16:9 video
   height: 128  # multiple of 32
   static_threshold: 1.0  # drop snippets with (nearly) no image change
-  sources:
+  sources:  # one mapping of data.* keys per source (see pseudo_rgbd/learning/data.py, kind mix)
     - {kind: sequence, path: $DATA/7scenes-redkitchen, frames: "0:800", skip: 8}  # real handheld Kinect video
     - {kind: synthetic, synth_kind: room, synth_frames: 150, synth_seeds: [11, 12, 13, 14, 15, 16], skip: 2,
        synth_val_seed: 100, synth_focal: [0.55, 0.78125, 1.0, 1.2]}  # handheld room loops; seed 100 validates
@@ -29,9 +29,9 @@ data:
 augment:
   enabled: true  # scale-crop, flip, colour jitter with K in step
   scale_max: 1.5  # wider than the default 1.15: up to 1.5 x the focal length of the source
-  brightness: 0.2  # stronger colour jitter: other cameras, other exposure
-  contrast: 0.2
-  saturation: 0.2
+  brightness: 0.2  # stronger colour jitter (default 0.1): other cameras, other exposure
+  contrast: 0.2  # contrast factor in [0.8, 1.2]
+  saturation: 0.2  # saturation factor in [0.8, 1.2]
 model:
   version: v2  # as models/7scenes: the Auto-Rectify Network removes the rotation of handheld pairs
   num_layers: 18  # ResNet-18 encoders (the models/7scenes architecture)

@@ -10,14 +10,15 @@ def register(subparsers) -> None:
         "adapt",
         help="fine-tune a model on your own video (self-supervised, time budget) and export it",
         description="Fine-tune the depth and pose networks of --init on INPUT (video file, image folder, or a "
-                    "7-Scenes/TUM/KITTI folder) with the self-supervised SC-Depth loss for --minutes of training, "
-                    "then export the result to --out (depth.onnx, pose.onnx, model.json, weights.pt). The training "
+                    "7-Scenes/TUM/KITTI folder) with the self-supervised SC-Depth loss within --minutes (reading the "
+                    "frames and training; the export follows), then export the result to --out (depth.onnx, pose.onnx, model.json, weights.pt). The training "
                     "size, network and loss settings come from the --init model; resumes if interrupted.",
     )
     p.add_argument("input", help="video file, image folder or dataset folder to adapt to")
     p.add_argument("--calib", default=None, help="calibration of INPUT (plain YAML / ORB-SLAM2 / Kalibr ...)")
     p.add_argument("--init", required=True, help="model folder with weights.pt (e.g. models/7scenes) or a checkpoint")
-    p.add_argument("--minutes", type=float, required=True, help="training time budget in minutes (> 0)")
+    p.add_argument("--minutes", type=float, required=True,
+                   help="time budget in minutes (> 0): reading the frames and training, 20 s kept for the export")
     p.add_argument("--out", required=True, help="output model folder (e.g. models/mykitchen)")
     p.add_argument("--frames", default=None, help="frames START:STOP:STEP of INPUT to train on (default all)")
     p.add_argument("--skip", type=int, default=None, help="frame gap k of the snippets (default: the init model's)")

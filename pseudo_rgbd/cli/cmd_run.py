@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import signal
 import sys
 import threading
@@ -44,8 +45,9 @@ def register(subparsers) -> None:
     p.add_argument("--rerun-url", default=None, help="viewer URL for --rerun connect")
     p.add_argument("--adapt", type=float, default=0.0, metavar="MINUTES",
                    help="test-time adaptation: first fine-tune the model on INPUT itself (self-supervised, no labels) "
-                        "for MINUTES of training, write it to OUT/adapted_model and track with it; a second run "
-                        "with the same input, model and budget reuses it (default 0 = off)")
+                        "within MINUTES (reading the frames, training and the export), write it to "
+                        "OUT/adapted_model and track with it; a second run with the same input, model and budget "
+                        "reuses it (default 0 = off)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -137,8 +139,8 @@ def run(args) -> int:
         cfg = cfg.replace(motion_model="constant_velocity")  # metric depth + network-unit pose translation
     model = None
     model_dir = Path(args.model) if args.model else default_model_dir(seq)
-    if args.adapt < 0 or args.adapt != args.adapt:
-        raise ConfigError(f"--adapt {args.adapt}: expected a training budget in minutes (> 0, or 0 = off)")
+    if not (args.adapt == 0 or (args.adapt > 0 and math.isfinite(args.adapt))):
+        raise ConfigError(f"--adapt {args.adapt:g}: expected a training budget in minutes (> 0, or 0 = off)")
     if args.adapt and args.depth != "net":
         raise ConfigError("--adapt: adapts the depth network; it needs --depth net (got --depth sensor)")
     out = Path(args.out)
@@ -147,9 +149,12 @@ def run(args) -> int:
         from ..learning.adapt import adapt_cached
 
         out.mkdir(parents=True, exist_ok=True)
-        print(f"[adapt] fine-tuning {model_dir} on {args.input} for {args.adapt:g} min", file=sys.stderr)
-        model_dir, adapt_info = adapt_cached(args.input, model_dir, out / "adapted_model", args.adapt,
-                                             calib=args.calib, frames=args.frames)
+        print(f"[adapt] adapting {model_dir} to {args.input} within {args.adapt:g} min", file=sys.stderr)
+        try:
+            model_dir, adapt_info = adapt_cached(args.input, model_dir, out / "adapted_model", args.adapt,
+                                                 calib=args.calib, frames=args.frames)
+        except ModelError as e:
+            raise ModelError(f"--adapt: model {model_dir}: {e}") from None
         print(f"[adapt] {'reused' if adapt_info['reused'] else 'wrote'} {model_dir} "
               f"({adapt_info['iterations']} iterations)", file=sys.stderr)
     need_model = args.depth == "net" or cfg.motion_model == "pose_net"

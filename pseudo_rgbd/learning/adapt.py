@@ -42,8 +42,9 @@ EXPORT_RESERVE_S = 20.0  # of adapt's budget, kept for the ONNX export and its c
 def adapt(input_path: str, init: str, out: str, minutes: float, calib: str | None = None, frames: str | None = None,
           skip: int | None = None, lr: float | None = None, work_dir: str | None = None, device: str | None = None,
           overrides=()) -> tuple[TrainResult, dict]:
-    """Fine-tune ``init`` on ``input_path`` and export to ``out``; (result, model.json). ``minutes`` bounds the
-    whole call: reading the frames, training (at most ``minutes`` of it, summed over resumes) and the export."""
+    """Fine-tune ``init`` on ``input_path`` and export to ``out``; (result, model.json). Reading the frames counts
+    toward ``minutes``: training stops EXPORT_RESERVE_S before the budget's end (after at least one iteration),
+    and never trains longer than ``minutes`` summed over resumes."""
     if not (minutes > 0 and math.isfinite(minutes)):  # the budget is the only stop (max_iterations is unbounded)
         raise ConfigError(f"adapt --minutes {minutes}: expected a time budget above 0 minutes")
     deadline = time.monotonic() + max(0.0, minutes * 60.0 - EXPORT_RESERVE_S)
@@ -66,32 +67,51 @@ def adapt(input_path: str, init: str, out: str, minutes: float, calib: str | Non
 ADAPT_RECORD = "adapt.json"  # written into an adapted model folder: what it was adapted on, for reuse
 
 
+def _stamp(path: str | Path) -> list | None:
+    """(size, mtime_ns) of a file, or of a folder's newest entry: changes when the file is re-recorded or retrained."""
+    p = Path(path)
+    try:
+        if p.is_dir():
+            st = [q.stat() for q in p.iterdir()]
+            return [len(st), max((x.st_mtime_ns for x in st), default=0)]
+        st = p.stat()
+        return [st.st_size, st.st_mtime_ns]
+    except OSError:
+        return None
+
+
 def adapt_cached(input_path: str, init: str | Path, out: str | Path, minutes: float, calib: str | None = None,
                  frames: str | None = None, work_dir: str | Path | None = None,
                  device: str | None = None) -> tuple[Path, dict]:
     """``adapt`` for ``run --adapt``: fine-tune ``init`` on the input unless ``out`` already holds a model
-    adapted on the same input, frames, calibration, init model and budget (then it is reused as it is).
+    adapted on the same input, frames, calibration, init model and budget (then it is reused as it is; a changed
+    input file or init model is adapted again).
 
-    An interrupted adaptation resumes from ``work_dir/last.ckpt`` (the budget is summed over resumes).
+    An interrupted adaptation resumes from its checkpoint folder (one per input, init, frames, calibration and
+    budget) and raises KeyboardInterrupt without recording the half-trained model as done.
     Returns (model folder, record); the record (``out/adapt.json``) says what was trained and how long.
     """
     out = Path(out)
     want = {"input": str(Path(input_path).resolve()), "init": str(Path(init).resolve()), "minutes": float(minutes),
-            "frames": frames, "calib": str(Path(calib).resolve()) if calib else None}
+            "frames": frames, "calib": str(Path(calib).resolve()) if calib else None,
+            "input_stamp": _stamp(input_path), "init_stamp": _stamp(Path(init) / "weights.pt")}
     rec_path = out / ADAPT_RECORD
     if rec_path.is_file() and (out / "model.json").is_file():
         try:
             rec = json.loads(rec_path.read_text())
         except (OSError, ValueError):
             rec = {}
-        if all(rec.get(k) == v for k, v in want.items()):
+        if all(rec.get(k) == v for k, v in want.items()) and rec.get("stop_reason") != "signal":
             return out, {**rec, "reused": True, "wall_s": 0.0}
-    if work_dir is None:  # one checkpoint folder per (input, init, frames, calib): never resume another's
-        key = hashlib.sha1(json.dumps({k: v for k, v in want.items() if k != "minutes"}, sort_keys=True).encode())
+    rec_path.unlink(missing_ok=True)  # the folder is about to hold another model
+    if work_dir is None:  # one checkpoint folder per setting: never resume another input's or budget's training
+        key = hashlib.sha1(json.dumps(want, sort_keys=True).encode())
         work_dir = out.parent / f"adapt_work-{key.hexdigest()[:8]}"
     t0 = time.perf_counter()
     res, _ = adapt(input_path, str(init), str(out), minutes, calib=calib, frames=frames, work_dir=str(work_dir),
                    device=device)
+    if res.stop_reason == "signal":
+        raise KeyboardInterrupt(f"adaptation interrupted at iteration {res.iteration}; run again to resume it")
     rec = {**want, "iterations": int(res.iteration), "stop_reason": res.stop_reason,
            "samples_per_s": round(float(res.samples_per_s), 3), "train_s": round(float(res.elapsed_s), 1)}
     tmp = rec_path.with_suffix(".json.tmp")

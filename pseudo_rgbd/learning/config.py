@@ -203,21 +203,42 @@ def validate(cfg: TrainConfig, source: str = "config") -> None:
         if val not in choices:
             raise ConfigError(f"{source}: key '{key}' = {val!r}: expected one of {', '.join(choices)}")
     if cfg.data.kind == "mix":
-        shared = {"kind", "width", "height", "static_threshold", "preload", "sources"}
-        names = {f.name for f in dataclasses.fields(DataConfig)} - shared
         if not cfg.data.sources:
             raise ConfigError(f"{source}: key 'data.sources' is empty: data.kind = mix needs a list of sources")
         for i, src in enumerate(cfg.data.sources):
-            if not isinstance(src, dict) or src.get("kind") not in ("sequence", "sc_depth_pl", "synthetic"):
-                raise ConfigError(f"{source}: key 'data.sources[{i}]': expected a mapping with kind sequence, "
-                                  "sc_depth_pl or synthetic")
-            bad = sorted(set(src) - names - {"kind"})
-            if bad:
-                raise ConfigError(f"{source}: key 'data.sources[{i}].{bad[0]}': unknown; expected data.* keys other "
-                                  f"than {', '.join(sorted(shared - {'kind'}))}")
+            mix_source(cfg.data, src, i, source)
+    for i, f in enumerate(cfg.data.synth_focal):
+        if not (isinstance(f, (int, float)) and f > 0):
+            raise ConfigError(f"{source}: key 'data.synth_focal[{i}]' = {f!r}: expected fx / width above 0")
     if cfg.optim.batch_size < 1:
         raise ConfigError(f"{source}: key 'optim.batch_size' = {cfg.optim.batch_size}: expected at least 1 snippet "
                           "per batch")
+
+
+MIX_SHARED = ("width", "height", "static_threshold", "preload")  # data.* keys a mix sets for all its sources
+MIX_KINDS = ("sequence", "sc_depth_pl", "synthetic")  # source kinds a mix may hold
+
+
+def mix_source(d: DataConfig, src, i: int, source: str = "config") -> DataConfig:
+    """The DataConfig of mix source i (data.sources[i]): its keys typed like data.*, over the defaults, with the
+    mix's shared keys (MIX_SHARED); ConfigError naming data.sources[i].KEY when a key is unknown, shared or bad."""
+    key = f"data.sources[{i}]"
+    if not isinstance(src, dict) or src.get("kind") not in MIX_KINDS:
+        got = src.get("kind") if isinstance(src, dict) else type(src).__name__
+        raise ConfigError(f"{source}: key '{key}': expected a mapping with kind {', '.join(MIX_KINDS)} (got {got!r})")
+    for k in ("sources", *MIX_SHARED):
+        if k in src:
+            raise ConfigError(f"{source}: key '{key}.{k}': set by the mix for all its sources (data.{k}); remove it")
+    out = DataConfig()
+    _update(out, src, key + ".", source)
+    for k in MIX_SHARED:
+        setattr(out, k, getattr(d, k))
+    if out.skip < 1:
+        raise ConfigError(f"{source}: key '{key}.skip' = {out.skip}: expected >= 1")
+    for j, f in enumerate(out.synth_focal):
+        if not (isinstance(f, (int, float)) and f > 0):
+            raise ConfigError(f"{source}: key '{key}.synth_focal[{j}]' = {f!r}: expected fx / width above 0")
+    return out
 
 
 def field_comments() -> dict[str, str]:

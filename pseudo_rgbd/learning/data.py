@@ -13,8 +13,8 @@ Sources (``data.kind``):
                     target a with the single reference b used twice (the loss equals the one-reference loss);
                     ``data.frames`` selects pairs by position; validation snippets come from ``data.val_path``
                     (a sequence) and ``data.val_frames`` if both are set;
-  * ``mix``         several of the above at once (``data.sources``: a list of data.* mappings, each with its own
-                    kind), all resized to the mix's ``data.width`` x ``data.height``; e.g. synthetic rooms and
+  * ``mix``         several sequence / sc_depth_pl / synthetic sources at once (``data.sources``: a list of
+                    data.* mappings, each with its own kind), all resized to the mix's ``data.width`` x ``data.height``; e.g. synthetic rooms and
                     streets beside real video for a general model (configs/train/general.yaml).
 
 Every frame is undistorted if its camera has distortion, resized to the training size (``data.width`` x
@@ -52,7 +52,7 @@ from ..camera import Camera
 from ..errors import ConfigError, SequenceError
 from ..io.frame import FrameData, Sequence, parse_frames
 from .pose_supervision import snippet_relative_poses
-from .config import AugmentConfig, DataConfig, TrainConfig
+from .config import AugmentConfig, DataConfig, TrainConfig, mix_source
 
 
 # ----------------------------------------------------------------------------- in-memory / folder sequences
@@ -537,8 +537,8 @@ def build_data(cfg: TrainConfig, rank: int = 0) -> TrainData:
             depth_items.extend(_depth_items(va_store, va_sn))
 
     if d.kind == "mix":
-        for src in d.sources:
-            sub = dataclasses.replace(cfg, data=_source_config(d, src))
+        for i, src in enumerate(d.sources):
+            sub = dataclasses.replace(cfg, data=mix_source(d, src, i))
             _build_source(sub, add, depth_items, teacher_for)
     else:
         _build_source(cfg, add, depth_items, teacher_for)
@@ -555,18 +555,9 @@ def build_data(cfg: TrainConfig, rank: int = 0) -> TrainData:
     return TrainData(train, val, depth_items, stores[0].camera, desc)
 
 
-def _source_config(d: DataConfig, src: dict) -> DataConfig:
-    """The DataConfig of mix source i: the source's keys over the defaults, with the mix's size and filters."""
-    base = DataConfig()
-    kw = {f.name: getattr(base, f.name) for f in dataclasses.fields(DataConfig)}
-    kw.update(src)
-    kw.update(width=d.width, height=d.height, static_threshold=d.static_threshold, preload=d.preload, sources=[])
-    return DataConfig(**kw)
-
-
 def _build_source(cfg: TrainConfig, add, depth_items: list, teacher_for) -> None:
     """Add the training / validation sets of one source (cfg.data.kind: sequence | sc_depth_pl | rectified |
-    synthetic) through ``add``."""
+    synthetic; a mix holds only the first, second and last) through ``add``."""
     d = cfg.data
     if d.kind == "sequence":
         if not d.path:
@@ -588,7 +579,7 @@ def _build_source(cfg: TrainConfig, add, depth_items: list, teacher_for) -> None
         except ImportError as e:
             raise ConfigError(f"data.kind=synthetic needs pseudo_rgbd.synth.generate ({e})") from None
         for j, s in enumerate(list(d.synth_seeds) + [d.synth_val_seed]):
-            focal = d.synth_focal[j % len(d.synth_focal)] if d.synth_focal else None
+            focal = d.synth_focal[j % len(d.synth_focal)] if d.synth_focal else None  # the val seed takes its turn too
             seq = _synth_sequence(generate, d, int(s), focal)
             if s == d.synth_val_seed:
                 n = seq._num_frames()

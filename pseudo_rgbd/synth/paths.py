@@ -19,7 +19,7 @@ STREET_CAM_HEIGHT = 1.65  # m, as the KITTI camera
 HANDHELD_FPS = 30.0  # the handheld scenario films the room at 30 fps
 HANDHELD_RADIUS = 1.0  # m from the room centre (clear of the pillar, inside the moving objects' track)
 HANDHELD_SWEEP_DEG = (40.0, 16.0, 12.0)  # yaw / pitch / roll sweep amplitudes (deg); ~1.7 deg per frame
-HANDHELD_SWEEP_HZ = (0.23, 0.41, 0.33)  # ... and their frequencies (Hz): up to ~70 deg/s of pan
+HANDHELD_SWEEP_HZ = (0.23, 0.41, 0.33)  # ... and their frequencies (Hz): pan up to ~58 deg/s, all up to ~76 deg/s
 HANDHELD_SHAKE_M = (0.05, 0.04, 0.025)  # x / y / z translation amplitudes (m): a few cm/s of hand motion
 HANDHELD_SHAKE_HZ = (0.11, 0.17, 0.23)
 
@@ -95,7 +95,7 @@ def room_path(n_frames: int, seed: int) -> np.ndarray:
 
 def handheld_path(n_frames: int, seed: int) -> np.ndarray:
     """(n,4,4) handheld fast-rotation path in the room: a person standing HANDHELD_RADIUS m from the centre
-    pans, tilts and rolls the camera fast (sinusoidal sweeps, ~1.7 deg per frame at 30 fps, up to ~70 deg/s)
+    pans, tilts and rolls the camera fast (sinusoidal sweeps, ~1.7 deg per frame at 30 fps, up to ~76 deg/s)
     while the hand drifts by a few cm (a few cm/s): nearly rotation-only motion, hard for monocular SLAM.
     """
     rng = np.random.default_rng([seed, 7])

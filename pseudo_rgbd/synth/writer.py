@@ -86,7 +86,8 @@ def write_sequence(seq: "SynthSequence", out_dir: str | Path, fmt: str = "tum", 
     if tum and video and (cam.width % 2 or cam.height % 2):
         raise SequenceError(f"synthetic output format 'both': frame size {cam.width}x{cam.height} must be even "
                             "(the video would be padded and not match the TUM images); use an even --size")
-    factor = float(depth_factor if depth_factor is not None else DEPTH_FACTOR.get(seq.kind, 5000.0))
+    scene_kind = getattr(getattr(seq, "scene", None), "kind", seq.kind)  # 'handheld' films the room
+    factor = float(depth_factor if depth_factor is not None else DEPTH_FACTOR.get(scene_kind, 5000.0))
     frames = _tum_frames(seq, out if tum else None, factor, progress, str(out))
     if video:
         path = out / "video.mp4"
