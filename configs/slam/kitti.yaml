@@ -60,7 +60,10 @@ reloc_depth_rescale: true
 # more than 3 spreads and depth_agree_tol keeps only its 2D term (the stereo chi^2 gate would drop it whole).
 # Rescaling each frame's depth to the map instead (median ratio per frame) drifted in scale on KITTI 07
 # (gain 0.46 after 160 frames, ATE 2.9 m) and is not done; relocalisation still rescales (reloc_depth_rescale).
-depth_weight: true
+# KITTI (driving): off. Forward motion needs the depth for its scale, and weighting it down drifted: KITTI 07 0-159
+# with models/kitti, ATE Sim(3) 0.4885-0.6483 m over six runs with it (median 0.637), 0.4915-0.5375 m over five
+# without (KITTI 07 is the only driving sequence here, so this choice is not held out).
+depth_weight: false
 depth_weight_min_points: 20 # matches with depth needed to judge a frame's depth
 depth_agree_tol: 0.15      # relative depth error beyond which (and beyond 3 spreads) an observation is 2D only
 depth_noise_min: 0.01      # floor of the measured spread (log depth) in the uR weights

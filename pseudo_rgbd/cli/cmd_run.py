@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import signal
 import sys
@@ -187,8 +188,14 @@ def run(args) -> int:
 
     unit = 1.0
     if args.depth == "net":
-        # metres per network depth unit: the median GT/prediction scale measured at export (if any)
-        unit = float((model.meta.get("metrics") or {}).get("scale") or 1.0) / max(cfg.depth_scale, 1e-12)
+        # metres per network depth unit: the median GT/prediction scale measured at export (if any); an adapted
+        # model (no depth labels on the input) keeps the scale of the model it was adapted from, as nearly as known
+        scale = (model.meta.get("metrics") or {}).get("scale")
+        if scale is None and adapt_info is not None:
+            init_meta = Path(adapt_info["init"]) / "model.json"
+            if init_meta.is_file():
+                scale = (json.loads(init_meta.read_text()).get("metrics") or {}).get("scale")
+        unit = float(scale or 1.0) / max(cfg.depth_scale, 1e-12)
     system.observers.extend(make_observers(args, system.cam, out, kitti, unit))
     gt_poses = seq.gt_poses() if hasattr(seq, "gt_poses") else None
     extra = {"input": str(args.input), "config": str(cfg_path), "depth": args.depth,
