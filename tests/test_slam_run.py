@@ -112,3 +112,26 @@ def test_sigterm_stops_like_ctrl_c_and_writes_the_ground_truth_so_far(room, tmp_
     assert info["interrupted"] and info["frames"] == len(tum)
     gt = read_tum(out / "groundtruth.tum")
     assert np.allclose(gt.stamps, tum.stamps) and np.allclose(gt.poses, room.gt_poses()[: len(tum)])
+
+
+def test_sigterm_whose_exception_is_swallowed_still_stops_the_run(room, tmp_path, monkeypatch):
+    # a KeyboardInterrupt raised while Python runs a finaliser (__del__) is swallowed: the flag the handler
+    # sets stops the run at the next frame all the same (seen once in CI: rerun's RecordingStream.__del__)
+    import signal
+
+    class _SwallowedTerm(_Terminating):
+        def __iter__(self):
+            for k, fd in enumerate(self.seq):
+                if k == self.stop:
+                    handler = signal.getsignal(signal.SIGTERM)
+                    try:
+                        handler(signal.SIGTERM, None)
+                    except KeyboardInterrupt:
+                        pass  # as in a __del__
+                yield fd
+
+    _patch(monkeypatch, _SwallowedTerm(room, 10))
+    out = tmp_path / "run"
+    assert main(["run", "synthetic-room", "--depth", "sensor", "--out", str(out), "--no-progress", "--no-dense"]) == 130
+    info = json.loads((out / "run.json").read_text())
+    assert info["interrupted"] and 10 <= info["frames"] <= 13

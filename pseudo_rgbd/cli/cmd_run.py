@@ -91,16 +91,35 @@ def _configs(cfg_path: Path, args):
     return cfg, loop_cfg
 
 
-def _stop_on_sigterm():
+def _stop_on_sigterm(stopped: threading.Event):
     """SIGTERM (kill, timeout, a job scheduler) stops the run like Ctrl-C, so the outputs so far are written.
-    Returns the previous handler (None off the main thread, where signals cannot be set)."""
+    The handler also sets ``stopped``: a KeyboardInterrupt raised while Python runs a finaliser (``__del__``) is
+    swallowed, and _Stoppable raises it again at the next frame. Returns the previous handler (None off the main
+    thread, where signals cannot be set)."""
     if threading.current_thread() is not threading.main_thread():
         return None
 
     def handler(signum, frame):
+        stopped.set()
         raise KeyboardInterrupt(f"signal {signum}")
 
     return signal.signal(signal.SIGTERM, handler)
+
+
+class _Stoppable:
+    """A sequence that raises KeyboardInterrupt at its next frame once ``stopped`` is set (read in System.run)."""
+
+    def __init__(self, seq, stopped: threading.Event):
+        self.seq, self.stopped = seq, stopped
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+    def __iter__(self):
+        for fd in self.seq:
+            if self.stopped.is_set():
+                raise KeyboardInterrupt("signal 15")
+            yield fd
 
 
 def _ground_truth(gt_poses, res):
@@ -203,9 +222,14 @@ def run(args) -> int:
              "loop_closing": not args.no_loop, "slam_config": system.cfg.to_dict(),
              "loop_config": dataclasses.asdict(loop_cfg), "adapt": adapt_info}
 
-    old_term = _stop_on_sigterm()
+    stopped = threading.Event()
+    old_term = _stop_on_sigterm(stopped)
     try:
-        res = system.run(seq, progress=not args.no_progress)
+        res = system.run(_Stoppable(seq, stopped), progress=not args.no_progress)
+        if stopped.is_set():  # the signal came after the last frame was read, and its exception was swallowed
+            e = KeyboardInterrupt("signal 15")
+            e.slam_result = res  # type: ignore[attr-defined]
+            raise e
     except BaseException as e:
         res = getattr(e, "slam_result", None)
         if res is not None:
