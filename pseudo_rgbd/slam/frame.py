@@ -65,7 +65,6 @@ class Frame:
         self.outlier = np.zeros(n, bool)
         self.depth_ok = np.ones(n, bool)  # the keypoint's depth may enter the frame's pose (Tracker._check_depth)
         self.ur_sigma: np.ndarray | None = None  # (N,) sigma of the uR row in level sigmas (None = 1)
-        self.depth_spread = float("nan")  # robust spread of log(map depth / frame depth) at the matches
         self.T_wc: np.ndarray | None = None
         self._grid: KeypointGrid | None = None
         self.ref_kf: int | None = None

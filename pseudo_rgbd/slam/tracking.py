@@ -100,8 +100,7 @@ class Tracker:
         the sigma that a relative depth error of that spread causes, sqrt(1 + (bf/z x spread / level sigma)^2)
         level sigmas (f.ur_sigma), and an observation whose depth is off by more than 3 spreads (and more than
         depth_agree_tol) keeps only its 2D term (f.depth_ok). Fewer than depth_weight_min_points matches with
-        depth: unchanged (ORB-SLAM2).
-        f.depth_spread records the spread."""
+        depth: unchanged (ORB-SLAM2). The spread is appended to self.depth_spreads (run.json stats)."""
         cfg = self.cfg
         lr = self._depth_log_ratios(f, f.T_wc, sel, Xw_match[sel])
         has = np.isfinite(lr)
@@ -113,7 +112,6 @@ class Tracker:
         med = float(np.median(x))
         # disagreement about agreement (0), not about the median: a depth scale off the map is unreliable too
         spread = max(float(np.hypot(1.4826 * np.median(np.abs(x - med)), med)), cfg.depth_noise_min)
-        f.depth_spread = spread
         self.depth_spreads.append(spread)
         bad = has & (np.abs(np.where(has, lr, 0.0)) > max(3.0 * spread, np.log1p(cfg.depth_agree_tol)))
         f.depth_ok[sel[bad]] = False
