@@ -28,3 +28,16 @@ class ModelError(PseudoRGBDError):
 
 class ConfigError(PseudoRGBDError):
     """A config file or key=value override is invalid."""
+
+
+class RunError(PseudoRGBDError):
+    """A part of a running SLAM (local mapping, loop closing, the dense map, the viewer) failed; the run stopped
+    and wrote what it had."""
+
+
+def error_line(e: BaseException) -> str:
+    """One line describing an exception: a pseudo-rgbd error's message, else 'Type: first line'."""
+    if isinstance(e, PseudoRGBDError):
+        return str(e)
+    text = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {text[0]}" if text else type(e).__name__

@@ -74,7 +74,7 @@ def test_viewer_that_is_not_running_loses_no_output(video, tmp_path, capsys):
     assert rc == 1
     assert "--rerun connect: the recording could not be sent to the Rerun viewer at rerun+http://127.0.0.1:1" in err
     run = json.loads((tmp_path / "out" / "run.json").read_text())
-    assert run["frames"] == 6 and len(run["stats"]["observer_errors"]) == 1
+    assert run["frames"] == 6 and len(run["errors"]) == 1 and run["errors"][0].startswith("rerun viewer failed")
     lines = [x for x in (tmp_path / "out" / "trajectory.tum").read_text().splitlines() if not x.startswith("#")]
     assert len(lines) == run["frames"] and run["tracked"] > 0
 
@@ -103,6 +103,15 @@ def test_model_paths_say_what_is_wrong(video, tmp_path, capsys):
         (no_pose / name).write_bytes((MODELS_DIR / "7scenes" / name).read_bytes())
     assert _run(video, tmp_path, "--model", str(no_pose), "--motion", "pose_net") == 1
     assert "--motion pose_net: model folder" in capsys.readouterr().err
+    assert _run(video, tmp_path, "--model", str(no_pose)) == 0  # the preset's pose_net: constant velocity, said so
+    assert f"warning: model folder {no_pose} has no pose network (pose.onnx)" in capsys.readouterr().err
+    (no_pose / "depth.onnx").write_bytes((MODELS_DIR / "7scenes" / "depth.onnx").read_bytes()[:1000])  # truncated
+    assert _run(video, tmp_path, "--model", str(no_pose)) == 1
+    err = capsys.readouterr().err
+    assert "depth.onnx: cannot be loaded by onnxruntime" in err and "Traceback" not in err
+    (no_pose / "model.json").write_text('{"format": ')
+    assert _run(video, tmp_path, "--model", str(no_pose)) == 1
+    assert "model.json: not valid JSON" in capsys.readouterr().err
 
 
 def test_adapt_needs_a_positive_budget_and_overrides_may_follow_the_options(video, tmp_path, capsys):

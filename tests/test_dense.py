@@ -21,7 +21,7 @@ from pseudo_rgbd.dense import (
 from pseudo_rgbd.errors import ConfigError
 from pseudo_rgbd.geometry.transforms import inv_T, make_T, so3_exp
 
-o3d = pytest.importorskip("open3d")
+import open3d as o3d
 
 # a small camera keeps the tests fast; the geometry is the same at any resolution
 CAM = Camera(262.5, 262.5, 159.5, 119.5, 320, 240)

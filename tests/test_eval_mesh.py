@@ -13,7 +13,7 @@ from pseudo_rgbd.errors import TrajectoryError
 from pseudo_rgbd.geometry.transforms import make_T, so3_exp
 from pseudo_rgbd.io.trajectory import Trajectory, write_tum
 
-o3d = pytest.importorskip("open3d")
+import open3d as o3d
 
 # x_ref = S x_est: the estimate lives in a frame rotated, shifted and scaled by 1/0.6 w.r.t. the reference
 SCALE = 0.6

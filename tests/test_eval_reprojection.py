@@ -13,7 +13,7 @@ from pseudo_rgbd.eval.reprojection import (epipolar_errors, error_summary, match
                                           reprojection_errors)
 from pseudo_rgbd.io.trajectory import Trajectory
 
-synth = pytest.importorskip("pseudo_rgbd.synth")
+import pseudo_rgbd.synth as synth
 
 
 @pytest.fixture(scope="module")

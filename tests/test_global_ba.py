@@ -5,14 +5,13 @@ must not be written over it. Measured without it on 7-Scenes: two single-frame
 jumps of 0.14-0.17 map units (~0.4 m) where tracking switched to such keyframes, ATE 0.33 m."""
 
 import numpy as np
-import pytest
 
-synth = pytest.importorskip("pseudo_rgbd.synth")
+import pseudo_rgbd.synth as synth
 
-from pseudo_rgbd.geometry.transforms import inv_T, make_T, rotation_angle, so3_exp  # noqa: E402
-from pseudo_rgbd.slam.config import SlamConfig, default_config_path  # noqa: E402
-from pseudo_rgbd.slam.depth_source import SensorDepth  # noqa: E402
-from pseudo_rgbd.slam.system import System  # noqa: E402
+from pseudo_rgbd.geometry.transforms import inv_T, make_T, rotation_angle, so3_exp
+from pseudo_rgbd.slam.config import SlamConfig, default_config_path
+from pseudo_rgbd.slam.depth_source import SensorDepth
+from pseudo_rgbd.slam.system import System
 
 
 def test_keyframes_created_during_a_global_ba_follow_its_correction():

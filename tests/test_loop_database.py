@@ -90,7 +90,7 @@ def test_consistency_groups_accept_after_three_consecutive_keyframes():
 
 
 def test_database_finds_the_revisited_view_of_a_synthetic_loop():
-    synth = pytest.importorskip("pseudo_rgbd.synth")
+    import pseudo_rgbd.synth as synth
     voc = Vocabulary.load(DEFAULT_VOCABULARY)
     n = 120  # the room path is periodic: frame n would equal frame 0
     seq = synth.generate("room", n, width=320, height=240, seed=0)

@@ -9,13 +9,13 @@ import time
 import numpy as np
 import pytest
 
-synth = pytest.importorskip("pseudo_rgbd.synth")
+import pseudo_rgbd.synth as synth
 
-from pseudo_rgbd.geometry.transforms import inv_T  # noqa: E402
-from pseudo_rgbd.slam.config import SlamConfig, default_config_path  # noqa: E402
-from pseudo_rgbd.slam.depth_source import SensorDepth  # noqa: E402
-from pseudo_rgbd.slam.loop.verification import VerifyResult  # noqa: E402
-from pseudo_rgbd.slam.system import System  # noqa: E402
+from pseudo_rgbd.geometry.transforms import inv_T
+from pseudo_rgbd.slam.config import SlamConfig, default_config_path
+from pseudo_rgbd.slam.depth_source import SensorDepth
+from pseudo_rgbd.slam.loop.verification import VerifyResult
+from pseudo_rgbd.slam.system import System
 
 
 @pytest.fixture(scope="module")

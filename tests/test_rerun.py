@@ -15,8 +15,8 @@ from pseudo_rgbd.errors import ConfigError
 from pseudo_rgbd.geometry.transforms import make_T, so3_exp
 from pseudo_rgbd.viz import RerunLogger
 
-rr = pytest.importorskip("rerun")
-from rerun.chunk import RrdReader  # noqa: E402
+import rerun as rr
+from rerun.chunk import RrdReader
 
 CAM = Camera(262.5, 262.5, 159.5, 119.5, 320, 240)
 N = 23

@@ -15,13 +15,13 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-synth = pytest.importorskip("pseudo_rgbd.synth")
+import pseudo_rgbd.synth as synth
 
-from pseudo_rgbd.slam.config import SlamConfig, default_config_path  # noqa: E402
-from pseudo_rgbd.slam.depth_source import SensorDepth  # noqa: E402
-from pseudo_rgbd.slam.optimizer import Intrinsics  # noqa: E402
-from pseudo_rgbd.slam.system import System  # noqa: E402
-from pseudo_rgbd.slam.tracking import Tracker  # noqa: E402
+from pseudo_rgbd.slam.config import SlamConfig, default_config_path
+from pseudo_rgbd.slam.depth_source import SensorDepth
+from pseudo_rgbd.slam.optimizer import Intrinsics
+from pseudo_rgbd.slam.system import System
+from pseudo_rgbd.slam.tracking import Tracker
 
 BLACK = (60, 65)  # positions of the black frames in the run
 LONG_BLACK = (60, 75)  # 15 black frames: more than reloc_max_frames (10) + 1

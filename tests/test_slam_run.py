@@ -8,7 +8,7 @@ import pytest
 from pseudo_rgbd.cli.main import main
 from pseudo_rgbd.io.trajectory import read_kitti, read_tum
 
-synth = pytest.importorskip("pseudo_rgbd.synth")
+import pseudo_rgbd.synth as synth
 
 
 class _Interrupting:

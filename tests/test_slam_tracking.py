@@ -1,14 +1,13 @@
 """Tracking a short synthetic room sequence with exact depth: every frame tracked, small ATE."""
 
 import numpy as np
-import pytest
 
 from pseudo_rgbd.geometry.transforms import umeyama
 from pseudo_rgbd.slam.config import SlamConfig, default_config_path
 from pseudo_rgbd.slam.depth_source import SensorDepth
 from pseudo_rgbd.slam.system import System
 
-synth = pytest.importorskip("pseudo_rgbd.synth")
+import pseudo_rgbd.synth as synth
 
 
 def _ate(P, G):

@@ -15,6 +15,8 @@ bf: 40.0                   # network depth (model units; models/kitti and models
 sensor_bf: 387.57          # bf with --depth sensor: the KITTI stereo rig, 0.54 m x 718.856 px (ORB-SLAM2 KITTI00-02.yaml)
 th_depth: 35.0             # close/far split: depth > th_depth*bf/fx (~19 m on KITTI) is far
 min_depth: 0.1             # depths below this are invalid
+depth_min_valid: 0.01      # a frame with valid depth on less than this fraction of its pixels (NaN net output,
+                           # missing depth file) is tracked in 2D only and listed in run.json frames_without_depth
 depth_edge_radius: 0       # keypoint depth invalid when its (2r+1)^2 window spans a depth edge (0 = off)
 depth_edge_ratio: 1.1      # ... i.e. max/min depth in that window above this ratio (or a hole in it)
 depth_scale: 1.0           # multiplies the source depth and pose-net translation (1 = the network's scale)

@@ -13,6 +13,8 @@ sensor_bf: 1200.0          # bf with --depth sensor: depth sigma d^2/bf per px (
                            # pins local BA (synthetic room 300: ATE 0.57 m at 120 -> 0.024 m; 7-Scenes unchanged)
 th_depth: 40.0             # close/far split: depth > th_depth*bf/fx is "far" (monocular observation only)
 min_depth: 0.05            # depths below this are invalid
+depth_min_valid: 0.01      # a frame with valid depth on less than this fraction of its pixels (NaN net output,
+                           # missing depth file) is tracked in 2D only and listed in run.json frames_without_depth
 depth_edge_radius: 0       # keypoint depth invalid when its (2r+1)^2 window spans a depth edge (0 = off)
 depth_edge_ratio: 1.1      # ... i.e. max/min depth in that window above this ratio (or a hole in it)
 depth_scale: 1.0           # multiplies the source depth and pose-net translation (1 = the network's scale)

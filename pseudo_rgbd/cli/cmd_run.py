@@ -18,7 +18,8 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "run", help="run the Pseudo-RGBD SLAM on a video / image folder / dataset sequence",
         description="Track a sequence with ORB features + predicted (or sensor) depth, ORB-SLAM2 style on GTSAM. "
-                    "Writes trajectory.tum, trajectory.kitti, keyframes.tum, map_points.ply and run.json to --out.",
+                    "Writes trajectory.tum, trajectory.kitti, keyframes.tum, map_points.ply and run.json to --out "
+                    "(docs/outputs.md); while it runs, OUT/trajectory.partial.tum holds every tracked frame.",
     )
     p.add_argument("input", help="video file, image folder, TUM RGB-D folder, KITTI sequence folder or 7-Scenes folder")
     p.add_argument("--calib", default=None, help="calibration file (default: the sequence's own)")
@@ -142,7 +143,7 @@ def run(args) -> int:
     from ..slam.config import default_config_path
     from ..slam.depth_source import NetDepth, SensorDepth
     from ..slam.motion_model import MotionModel
-    from ..slam.run_outputs import timing_table, write_outputs
+    from ..slam.run_outputs import JOURNAL_NAME, PoseJournal, timing_table, write_outputs, write_run_json
     from ..slam.system import System
 
     if args.rerun_url and args.rerun != "connect":
@@ -200,9 +201,13 @@ def run(args) -> int:
         why = "has no pose network (pose.onnx)" if model is not None else "has no model (model.json not found)"
         raise ModelError(f"--motion pose_net: model folder {model_dir} {why}; use --motion constant_velocity or "
                          "--model with a pose network")
+    if cfg.motion_model == "pose_net" and motion.kind != "pose_net" and model is not None:
+        print(f"warning: model folder {model_dir} has no pose network (pose.onnx): each frame starts from "
+              "constant-velocity motion", file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
     system = System(seq.camera, cfg, depth, motion, total_frames=len(seq), loop_cfg=loop_cfg,
                     loop_closing=not args.no_loop)
+    system.observers.append(PoseJournal(out / JOURNAL_NAME))  # a kill -9 leaves every tracked frame
     from ..slam.observers import make_observers
 
     unit = 1.0
@@ -220,8 +225,12 @@ def run(args) -> int:
     extra = {"input": str(args.input), "config": str(cfg_path), "depth": args.depth,
              "model": str(model_dir) if model is not None else None, "motion_model": motion.kind,
              "loop_closing": not args.no_loop, "slam_config": system.cfg.to_dict(),
-             "loop_config": dataclasses.asdict(loop_cfg), "adapt": adapt_info}
+             "loop_config": dataclasses.asdict(loop_cfg), "adapt": adapt_info,
+             "unreadable_frames": getattr(seq, "unreadable", [])}  # filled while the sequence is read
 
+    # the trajectory, map points and run.json are written as soon as the result exists, before the dense map and
+    # the viewer finish (a second Ctrl-C or a kill during mesh extraction keeps them); run.json again after them
+    system.on_result = lambda r: write_outputs(r, out, extra, gt=_ground_truth(gt_poses, r))
     stopped = threading.Event()
     old_term = _stop_on_sigterm(stopped)
     try:
@@ -233,23 +242,23 @@ def run(args) -> int:
     except BaseException as e:
         res = getattr(e, "slam_result", None)
         if res is not None:
-            s = write_outputs(res, out, extra, gt=_ground_truth(gt_poses, res))
+            s = write_run_json(res, out, extra)
             print(f"\nstopped after {s['frames']} frames; outputs so far written to {out}", file=sys.stderr)
             print(timing_table(s), file=sys.stderr)
-            _report_observer_errors(res)
+            _report_errors(res, skip_first=not isinstance(e, KeyboardInterrupt))
         raise
     finally:
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
-    s = write_outputs(res, out, extra, gt=_ground_truth(gt_poses, res))
+    s = write_run_json(res, out, extra)
     print(timing_table(s))
     print(f"outputs written to {out}")
-    return 1 if _report_observer_errors(res) else 0
+    return 1 if _report_errors(res) else 0
 
 
-def _report_observer_errors(res) -> bool:
-    """Print the errors of the dense map / Rerun observers at the end of a run (stderr); True if any."""
-    errors = res.stats.get("observer_errors") or []
-    for e in errors:
+def _report_errors(res, skip_first: bool = False) -> bool:
+    """Print the run's errors (run.json 'errors') to stderr; True if any. skip_first: the first one is the
+    exception that stopped the run, which the command line prints itself."""
+    for e in res.errors[1 if skip_first else 0:]:
         print(f"error: {e}", file=sys.stderr)
-    return bool(errors)
+    return bool(res.errors)

@@ -64,6 +64,10 @@ def main(argv: list[str] | None = None) -> int:
         where = e.filename if e.filename is not None else e
         print(f"pseudo-rgbd {args.command}: error: {where}: {what}", file=sys.stderr)
         return 1
+    except OSError as e:  # e.g. the disk is full while writing outputs: what was written before stays valid
+        where = f"{e.filename}: " if e.filename is not None else ""
+        print(f"pseudo-rgbd {args.command}: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"pseudo-rgbd {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..camera import Camera
+from ..procs import children_ignore_sigint, exit_with_parent
 from .tsdf import DenseConfig, MeshData, TSDFMap, save_geometry
 
 
@@ -130,19 +131,30 @@ class _Server:
         }
 
 
+def _last_line(tb: str) -> str:
+    """The exception line of a formatted traceback."""
+    lines = [x for x in tb.strip().splitlines() if x.strip()]
+    return lines[-1].strip() if lines else "no message"
+
+
 def _cpu_s() -> float:
     r = resource.getrusage(resource.RUSAGE_SELF)
     return float(r.ru_utime + r.ru_stime)
 
 
-def _serve(inbox, outbox, cfg: DenseConfig, camera: Camera, mode: str = "thread") -> None:
-    """Worker loop (thread or child process): consume messages until 'finish' or 'stop'."""
+def _serve(inbox, outbox, cfg: DenseConfig, camera: Camera, mode: str = "thread", parent_pid: int | None = None) -> None:
+    """Worker loop (thread or child process of ``parent_pid``): consume messages until 'finish' or 'stop'."""
     failed: str | None = None
-    if mode == "process" and cfg.worker_nice > 0:
-        try:
-            os.nice(cfg.worker_nice)
-        except OSError:
-            pass
+    if mode == "process":
+        import signal
+
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # the run finishes the map after Ctrl-C
+        exit_with_parent(parent_pid)  # no orphan after a kill -9 of the run
+        if cfg.worker_nice > 0:
+            try:
+                os.nice(cfg.worker_nice)
+            except OSError:
+                pass
     try:
         server = _Server(cfg, camera, mode)
     except Exception:
@@ -201,10 +213,11 @@ class DenseWorker:
             ctx = mp.get_context("spawn")
             self._inbox, self._outbox = ctx.Queue(cfg.queue_size), ctx.Queue()
             self._runner = ctx.Process(
-                target=_serve, args=(self._inbox, self._outbox, cfg, camera, "process"), daemon=True,
+                target=_serve, args=(self._inbox, self._outbox, cfg, camera, "process", os.getpid()), daemon=True,
                 name="dense-worker"
             )
-            self._runner.start()
+            with children_ignore_sigint():
+                self._runner.start()
         else:
             raise ValueError(f"DenseWorker mode {self.mode!r}: expected 'process', 'thread' or 'inline'")
 
@@ -213,6 +226,9 @@ class DenseWorker:
         if self._done:
             raise RuntimeError("DenseWorker already finished")
         self._poll()
+        if self._error is not None:  # fail at the next message instead of dropping every later keyframe
+            self.close()
+            raise RuntimeError(f"dense worker failed: {_last_line(self._error)}")
         if self.mode == "inline":
             reply = self._server.handle(msg, idle=True)
             if reply is not None:
@@ -292,7 +308,7 @@ class DenseWorker:
                     self._error = r[1]
                     self._done = True
                     self._runner.join(timeout=10)
-                    raise RuntimeError(f"dense worker failed:\n{r[1]}")
+                    raise RuntimeError(f"dense worker failed: {_last_line(r[1])}")
                 reply = self._take(r)
             self._runner.join(timeout=30)
         self._done = True

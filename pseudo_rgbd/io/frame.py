@@ -71,6 +71,8 @@ class Sequence(ABC):
 
     def __init__(self) -> None:
         self._selection: range | None = None
+        # frames skipped while iterating, {"index": source index, "reason": one line}, in order (run.json)
+        self.unreadable: list[dict] = []
 
     @abstractmethod
     def _num_frames(self) -> int: ...

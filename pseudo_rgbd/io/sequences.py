@@ -139,6 +139,7 @@ class _LazySequence(Sequence):
                 yield self._load(i)
             except _UnreadableFrame as e:
                 warnings.warn(str(e), stacklevel=2)
+                self.unreadable.append({"index": int(i), "reason": str(e)})
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.path!r}, {len(self)} frames)"

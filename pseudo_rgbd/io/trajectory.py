@@ -14,6 +14,7 @@ Any bad line raises TrajectoryError naming the file and the line number.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -227,13 +228,18 @@ def _f(x: float) -> str:
     return repr(float(x))
 
 
+TUM_HEADER = "# timestamp tx ty tz qx qy qz qw"
+
+
+def tum_line(stamp: float, T: np.ndarray) -> str:
+    """One TUM line ``t tx ty tz qx qy qz qw`` of a 4x4 pose (quaternion with qw >= 0), no newline."""
+    q = rot_to_quat(T[:3, :3])
+    return " ".join(_f(v) for v in (stamp, *T[:3, 3], *q))
+
+
 def write_tum(path, traj: Trajectory) -> None:
     """Write ``t tx ty tz qx qy qz qw`` lines (quaternion with qw >= 0)."""
-    lines = ["# timestamp tx ty tz qx qy qz qw"]
-    for s, T in zip(traj.stamps, traj.poses):
-        q = rot_to_quat(T[:3, :3])
-        lines.append(" ".join(_f(v) for v in (s, *T[:3, 3], *q)))
-    _write(path, lines)
+    _write(path, [TUM_HEADER] + [tum_line(s, T) for s, T in zip(traj.stamps, traj.poses)])
 
 
 def write_kitti(path, traj: Trajectory, indexed: bool = False) -> None:
@@ -275,6 +281,22 @@ def write_trajectory(path, traj: Trajectory, fmt: str = "tum") -> None:
 
 
 def _write(path, lines: list[str]) -> None:
+    """Write the file whole or not at all (a temporary file renamed over it: a full disk or a kill mid-write
+    leaves the previous version)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines) + "\n")
+    write_atomic(path, "\n".join(lines) + "\n")
+
+
+def write_atomic(path, text: str) -> None:
+    """Write text to path through ``path.tmp`` + rename; the temporary file is removed when writing fails."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except BaseException as e:
+        tmp.unlink(missing_ok=True)
+        if isinstance(e, OSError) and e.filename is None:  # a failed write (disk full) names no file: name it
+            raise OSError(e.errno, e.strerror, str(path)) from None
+        raise

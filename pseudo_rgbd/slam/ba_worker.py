@@ -12,6 +12,8 @@ import subprocess
 import sys
 import threading
 
+from ..procs import children_ignore_sigint, exit_with_parent
+
 
 def _read(f):
     h = f.read(8)
@@ -34,8 +36,9 @@ class BAWorker:
     def __init__(self):
         env = dict(os.environ)
         env.setdefault("OMP_NUM_THREADS", "1")
-        self._p = subprocess.Popen([sys.executable, "-m", "pseudo_rgbd.slam.ba_worker"], stdin=subprocess.PIPE,
-                                   stdout=subprocess.PIPE, env=env)
+        with children_ignore_sigint():  # Ctrl-C is handled by the SLAM process, which closes us
+            self._p = subprocess.Popen([sys.executable, "-m", "pseudo_rgbd.slam.ba_worker", str(os.getpid())],
+                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
         self._lock = threading.Lock()
 
     def solve(self, problem):
@@ -65,6 +68,7 @@ def main() -> None:
     from .optimizer import local_bundle_adjustment
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is handled by the SLAM process, which closes us
+    exit_with_parent(int(sys.argv[1]) if len(sys.argv) > 1 else None)  # no orphan after a kill -9 of the run
 
     inp, out = sys.stdin.buffer, sys.stdout.buffer
     sys.stdout = sys.stderr  # nothing else may write to the reply pipe

@@ -22,6 +22,7 @@ class SlamConfig:
     sensor_bf: float = 0.0  # bf used with sensor depth (0 = bf): metric sensor depth may be trusted more
     th_depth: float = 40.0  # close/far split: points deeper than th_depth*bf/fx are far (monocular)
     min_depth: float = 0.05  # depths below this are invalid
+    depth_min_valid: float = 0.01  # a frame with less valid depth than this fraction of its pixels has no depth
     depth_scale: float = 1.0  # multiplies the source depth (net units -> map units); 1 = the network's scale
     depth_edge_radius: int = 0  # keypoint depth invalid when its (2r+1)^2 window spans a depth edge (0 = off)
     depth_edge_ratio: float = 1.1  # ... i.e. max/min depth in the window above this ratio (or a hole in it)
@@ -125,6 +126,7 @@ _VALID = {
     "tracking_width": (lambda x: x == 0 or x >= 64, "0 (native) or a width of at least 64 pixels"),
     "bf": (_above(0), "a positive baseline x fx"), "sensor_bf": (_at_least(0), "0 (= bf) or a positive baseline x fx"),
     "th_depth": (_above(0), "a positive factor"), "min_depth": (_at_least(0), "a depth >= 0"),
+    "depth_min_valid": (_within(0, 1), "a fraction in [0, 1]"),
     "depth_scale": (_above(0), "a positive factor"), "depth_edge_radius": (_at_least(0), "a radius >= 0 pixels"),
     "depth_edge_ratio": (_above(1), "a ratio above 1"),
     "n_features": (_at_least(1), "at least 1 feature"), "scale_factor": (_above(1), "a pyramid scale above 1"),

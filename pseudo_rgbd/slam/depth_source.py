@@ -5,7 +5,6 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ..errors import SequenceError
 from ..io.frame import FrameData
 
 
@@ -22,13 +21,14 @@ class DepthSource:
 
 
 class SensorDepth(DepthSource):
-    """The sequence's own depth (metres), nearest-neighbour resized (no mixing across edges)."""
+    """The sequence's own depth (metres), nearest-neighbour resized (no mixing across edges). A frame without
+    a depth map (file missing or unreadable) gets none (zeros): System tracks it in 2D and lists it."""
 
     name = "sensor"
 
     def __call__(self, fd: FrameData, size: tuple[int, int]) -> np.ndarray:
         if fd.depth is None:
-            raise SequenceError(f"frame {fd.index}: --depth sensor needs a sequence with depth maps")
+            return np.zeros((size[1], size[0]), np.float32)
         d = fd.depth
         if (d.shape[1], d.shape[0]) != tuple(size):
             d = cv2.resize(d, size, interpolation=cv2.INTER_NEAREST)

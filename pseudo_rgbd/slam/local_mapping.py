@@ -10,8 +10,6 @@ back under the lock. When several keyframes are queued, they are all processed a
 
 from __future__ import annotations
 
-import queue
-import threading
 import time
 
 import numpy as np
@@ -23,6 +21,7 @@ from .loop.pose_graph import correct_points
 from .map import Map
 from .matcher import KeypointGrid, MatchQuery, search_by_projection
 from .optimizer import BAProblem, BAResult, Intrinsics, local_bundle_adjustment
+from .worker import QueueWorker
 
 
 class LocalMapping:
@@ -34,10 +33,6 @@ class LocalMapping:
         self.K = K
         self.threaded = cfg.local_mapping_thread if threaded is None else threaded
         self.inv_sigma2 = 1.0 / (cfg.scale_factor ** (2 * np.arange(cfg.n_levels)))
-        self._q: queue.Queue[KeyFrame] = queue.Queue()
-        self._busy = False
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._pool = None
         self._recent: list[int] = []  # recently created map points under test
         self.ba_time_s = 0.0
@@ -46,76 +41,51 @@ class LocalMapping:
         self.n_global_ba = 0
         self.n_kf_culled = 0
         self.n_pt_culled = 0
-        self.error: BaseException | None = None
         self.closer = None  # loop closer (LoopCloser): gets processed keyframes, is told about culled ones
         if cfg.local_mapping and cfg.ba_process:
             from .ba_worker import BAWorker
 
             self._pool = BAWorker()
-        if self.threaded and cfg.local_mapping:
-            self._thread = threading.Thread(target=self._loop, name="local-mapping", daemon=True)
-            self._thread.start()
+        # queued keyframes are processed together, with one BA
+        self._worker = QueueWorker("local-mapping", self._process_batch, self.threaded and cfg.local_mapping, batch=True)
 
     # ---------------------------------------------------------------------------------- interface
     @property
     def idle(self) -> bool:
-        return not self._busy and self._q.empty()
+        return self._worker.idle
 
     @property
     def queue_len(self) -> int:
-        return self._q.qsize()
+        return self._worker.queue_len
+
+    @property
+    def error(self) -> BaseException | None:
+        """The exception that stopped the local-mapping thread, if any."""
+        return self._worker.error
 
     def insert(self, kf: KeyFrame) -> None:
         if not self.cfg.local_mapping:
             if self.closer is not None:
                 self.closer.insert(kf)
             return
-        if self.threaded:
-            self._q.put(kf)
-        else:
-            self._process_batch([kf])
+        self._worker.put(kf)
 
     def finish(self, timeout: float = 120.0) -> None:
-        """Process what is queued, then stop the thread and the BA process."""
-        if self._thread is not None:
-            t0 = time.time()
-            while (not self._q.empty() or self._busy) and time.time() - t0 < timeout and self._thread.is_alive():
-                time.sleep(0.01)
-            self._stop.set()
-            self._thread.join(timeout=timeout)
-        if self._pool is not None:
-            self._pool.close()
-            self._pool = None
+        """Process what is queued, then stop the thread (the BA process stays for the loop closer's global BA:
+        close() ends it)."""
+        self._worker.stop(drain=True, timeout=timeout)
 
     def abort(self) -> None:
-        """Stop now (Ctrl-C): drop the queue."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=30)
+        """Stop after the keyframes being processed (Ctrl-C): the queue is dropped."""
+        self._worker.stop(drain=False, timeout=30)
+
+    def close(self) -> None:
+        """End the BA process (after finish/abort, once the loop closer is stopped too)."""
         if self._pool is not None:
             self._pool.close()
             self._pool = None
 
     # ---------------------------------------------------------------------------------- worker
-    def _loop(self) -> None:
-        while not self._stop.is_set():
-            try:
-                kf = self._q.get(timeout=0.02)
-            except queue.Empty:
-                continue
-            self._busy = True
-            try:
-                batch = [kf]
-                while True:
-                    try:
-                        batch.append(self._q.get_nowait())
-                    except queue.Empty:
-                        break
-                self._process_batch(batch)
-            except BaseException as e:  # keep the error for the main thread
-                self.error = e
-            finally:
-                self._busy = False
 
     def _process_batch(self, kfs: list[KeyFrame]) -> None:
         for kf in kfs:

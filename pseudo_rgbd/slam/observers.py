@@ -2,19 +2,19 @@
 
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 
 from .system import SlamObserver
-
-log = logging.getLogger(__name__)
 
 
 class DenseObserver(SlamObserver):
     """Keyframes (colour, depth, T_wc at the tracking resolution) -> DenseWorker; final BA poses at the end.
 
     metres_per_unit: size of one depth unit in metres (network depth: the model's validation scale, so the
-    voxel size and depth limits stay metric; sensor depth: 1)."""
+    voxel size and depth limits stay metric; sensor depth: 1). A failure of the dense worker is raised at the
+    next keyframe (it stops the run) or by on_finish."""
+
+    name = "dense map"
 
     def __init__(self, camera, out_dir: Path, driving: bool, metres_per_unit: float = 1.0):
         from ..dense.tsdf import DenseConfig
@@ -39,14 +39,13 @@ class DenseObserver(SlamObserver):
             self.worker.remove_keyframe(k)
         if final:
             self.worker.update_poses(final)
-        try:
-            self.result = self.worker.finish(self.out_dir)
-        except Exception as e:  # the sparse outputs must still be written
-            log.warning("dense map failed: %s", e)
+        self.result = self.worker.finish(self.out_dir)
 
 
 class RerunObserver(SlamObserver):
     """Frames (pose, image, depth, tracked keypoints) and, at the end, trajectory / keyframes / map points."""
+
+    name = "rerun viewer"
 
     def __init__(self, mode: str, out_dir: Path, url: str | None):
         from ..viz.rerun_logger import RerunLogger

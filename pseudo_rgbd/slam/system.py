@@ -6,15 +6,17 @@ Usage::
                  loop_cfg=LoopConfig.from_yaml("configs/loop.yaml"), loop_closing=True)
     result = sys.run(sequence)          # or: for fd in seq: sys.process(fd); result = sys.finish()
 
-Observers (dense TSDF, Rerun) get ``on_frame(frame, T_wc, tracked_kps)`` after every frame,
+Observers (dense TSDF, Rerun, the pose journal) get ``on_frame(frame, T_wc, tracked_kps)`` after every frame,
 ``on_keyframe(kf)`` for every new keyframe (kf.image / kf.depth_map are set during the call), and
 ``on_finish(result)`` once; ``on_loop(event, slam_map)`` after each loop correction (seen on the
-tracking thread at the next frame).
+tracking thread at the next frame). ``on_result(result)`` (a callable, e.g. writing the trajectory) runs before
+the observers' ``on_finish``, which may take long (mesh extraction) and can be interrupted.
 
 Every keyframe goes into the loop closer's database (relocalisation needs it); ``loop_closing=False``
 only disables loop detection / correction. A KeyboardInterrupt or an exception during ``run`` stops cleanly: the
-result holds everything computed so far (``result.interrupted``) and the exception is re-raised by
-the caller after writing outputs (see run_outputs.run_and_write).
+result holds everything computed so far (``result.interrupted``) and the exception is re-raised with the result
+attached (``exc.slam_result``). The first failure of local mapping, loop closing or an observer stops the run as a
+RunError; every failure is listed in ``result.errors`` (one line each).
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ import cv2
 import numpy as np
 
 from ..camera import Camera
-from ..errors import PseudoRGBDError
+from ..errors import RunError, error_line
 from ..geometry.transforms import inv_T
 from ..io.frame import FrameData, to_gray
 from .config import SlamConfig
@@ -49,7 +51,9 @@ TIMING_KEYS = ("depth", "pose", "features", "tracking", "local_ba", "loop", "den
 
 
 class SlamObserver:
-    """Hooks for modules that consume SLAM output (no-ops by default)."""
+    """Hooks for modules that consume SLAM output (no-ops by default); ``name`` is used in error messages."""
+
+    name = "observer"
 
     def on_frame(self, frame: Frame, T_wc: np.ndarray, tracked_kps: np.ndarray) -> None: ...
 
@@ -94,6 +98,8 @@ class SlamResult:
     n_input_frames: int
     interrupted: bool = False
     stats: dict = field(default_factory=dict)
+    errors: list[str] = field(default_factory=list)  # one line per failure (the first one stopped the run)
+    frames_without_depth: list[int] = field(default_factory=list)  # source indices tracked without usable depth
 
 
 @dataclass
@@ -155,6 +161,7 @@ class System:
         self.depth = depth_source
         self.motion = motion or MotionModel("constant_velocity")
         self.observers = list(observers or [])
+        self.on_result = None  # f(SlamResult) before the observers' on_finish (the caller writes the trajectory)
         self.extractor = OrbExtractor.from_config(cfg)
         self._feat_pool = ThreadPoolExecutor(1, thread_name_prefix="slam-orb")  # ORB beside depth / pose inference
         self.map = Map()
@@ -179,6 +186,7 @@ class System:
         self._t0 = time.perf_counter()
         self._n = 0
         self._finished: SlamResult | None = None
+        self.frames_without_depth: list[int] = []  # source indices whose depth was (nearly) all invalid
         if self.cam.has_distortion:
             self._maps = self.cam.undistort_maps()
         else:
@@ -194,7 +202,7 @@ class System:
             img = cv2.resize(img, self.size, interpolation=cv2.INTER_AREA)
         feat = self._feat_pool.submit(self._features, img)  # OpenCV and onnxruntime release the GIL: in parallel
         t = time.perf_counter()
-        D = self.depth(fd, self.size)
+        D = self._checked_depth(fd, self.depth(fd, self.size))
         D_kp = edge_masked_depth(D, self.cfg.depth_edge_radius, self.cfg.depth_edge_ratio) if D is not None else None
         t_depth = time.perf_counter() - t
         t = time.perf_counter()
@@ -202,6 +210,18 @@ class System:
         t_pose = time.perf_counter() - t
         feats, t_feat = feat.result()
         return _Prepared(fd, img, D, D_kp, feats, T_rel, t_depth, t_pose, t_feat)
+
+    def _checked_depth(self, fd: FrameData, D: np.ndarray | None) -> np.ndarray | None:
+        """Depth with non-finite values set to 0 (invalid); a frame with less than depth_min_valid of its pixels
+        valid is listed in frames_without_depth (it is tracked on its 2D matches, and adds no map points)."""
+        if D is None:
+            return None
+        ok = np.isfinite(D) & (D >= self.cfg.min_depth)
+        if not ok.all():
+            D = np.where(ok, D, np.float32(0)).astype(np.float32, copy=False)
+        if ok.mean() < self.cfg.depth_min_valid:
+            self.frames_without_depth.append(int(fd.index))
+        return D
 
     def _features(self, img: np.ndarray):
         """ORB features of the tracking-size image and the seconds they took."""
@@ -217,10 +237,8 @@ class System:
 
     def track(self, prep: "_Prepared") -> FrameRecord:
         """Track a prepared frame against the map; returns its record."""
-        if self.local_mapping.error is not None:
-            raise self.local_mapping.error
-        if self.closer.error is not None:
-            raise self.closer.error
+        for name, err in self._worker_errors():
+            raise RunError(f"{name} failed: {error_line(err)}") from err
         self._loop_events()
         cfg = self.cfg
         fd = prep.fd
@@ -265,14 +283,15 @@ class System:
 
         if self.observers:
             t = time.perf_counter()
-            if res.new_keyframe is not None:
-                for o in self.observers:
-                    if hasattr(o, "on_keyframe"):
-                        o.on_keyframe(res.new_keyframe)
             kps = f.uv[f.mp >= 0]
             for o in self.observers:
-                if hasattr(o, "on_frame"):
-                    o.on_frame(f, f.T_wc, kps)
+                try:
+                    if res.new_keyframe is not None and hasattr(o, "on_keyframe"):
+                        o.on_keyframe(res.new_keyframe)
+                    if hasattr(o, "on_frame"):
+                        o.on_frame(f, f.T_wc, kps)
+                except Exception as e:  # the first failure stops the run (its outputs so far are written)
+                    raise RunError(f"{_observer_name(o)} failed at frame {fd.index}: {error_line(e)}") from e
             self.timing["dense"] += time.perf_counter() - t
         if res.new_keyframe is not None:
             res.new_keyframe.image = None
@@ -316,7 +335,7 @@ class System:
             if bar is not None:
                 bar.close()
                 bar = None
-            e.slam_result = self.finish(interrupted=True)  # type: ignore[attr-defined]
+            e.slam_result = self.finish(interrupted=True, error=e)  # type: ignore[attr-defined]
             raise
         finally:
             stop.set()
@@ -366,8 +385,14 @@ class System:
                 if hasattr(o, "on_loop"):
                     o.on_loop(ev, self.map)
 
-    def finish(self, interrupted: bool = False) -> SlamResult:
-        """Stop local mapping and loop closing, collect the result (idempotent)."""
+    def _worker_errors(self) -> list[tuple[str, BaseException]]:
+        return [(n, w.error) for n, w in (("local mapping", self.local_mapping), ("loop closing", self.closer))
+                if w.error is not None]
+
+    def finish(self, interrupted: bool = False, error: BaseException | None = None) -> SlamResult:
+        """Stop local mapping and loop closing, collect the result, call on_result, then the observers'
+        on_finish (idempotent). ``error``: the exception that stopped the run (listed in result.errors unless
+        it is an interruption)."""
         if self._finished is not None:
             return self._finished
         if interrupted:
@@ -376,6 +401,7 @@ class System:
         else:
             self.local_mapping.finish()
             self.closer.finish()
+        self.local_mapping.close()  # the BA process, once the loop closer's global BA cannot use it any more
         self._feat_pool.shutdown(wait=True)
         self._loop_events()
         self.timing["local_ba"] = self.local_mapping.ba_time_s
@@ -402,6 +428,7 @@ class System:
             relocalizations=self.tracker.n_relocalized, loops=self.closer.n_loops, wall_s=wall, timing_ms=timing_ms,
             n_input_frames=self.total_frames if self.total_frames is not None else len(self.records),
             interrupted=interrupted,
+            frames_without_depth=sorted(self.frames_without_depth),
             stats={"ba_runs": self.local_mapping.n_ba, "global_ba_runs": self.local_mapping.n_global_ba,
                    "global_ba_s": round(self.local_mapping.global_ba_s, 3), "kf_culled": self.local_mapping.n_kf_culled,
                    "points_culled": self.local_mapping.n_pt_culled, "segments": self.tracker.n_segments,
@@ -413,21 +440,30 @@ class System:
                                     "error_after": round(float(e.error_after), 6),
                                     "wall_s": round(float(e.wall_s), 3)} for e in self.closer.events],
                    "reloc_tries": self.relocalizer.n_tries,
-                   "loop_error": repr(self.closer.error) if self.closer.error is not None else None,
                    "tracking_size": list(self.size), "bf": self.bf, "th_depth": self.th_depth_m,
                    "depth_gain": round(self.tracker.depth_gain, 6),
                    "depth_spread": _spread_summary(self.tracker.depth_spreads)},
         )
         self._finished = res
-        errors = []
+        errors = res.errors
+        if error is not None and not isinstance(error, KeyboardInterrupt):
+            errors.append(error_line(error))
+        for name, err in self._worker_errors():  # also those raised after the last frame
+            if error is None or error.__cause__ is not err:
+                errors.append(f"{name} failed: {error_line(err)}")
+        if self.on_result is not None:
+            self.on_result(res)
         for o in self.observers:
             if hasattr(o, "on_finish"):
                 try:
                     o.on_finish(res)
                 except Exception as e:  # a viewer or map failure must not lose the trajectory
-                    errors.append(str(e) if isinstance(e, PseudoRGBDError) else f"{type(o).__name__}: {e!r}")
-        res.stats["observer_errors"] = errors
+                    errors.append(f"{_observer_name(o)} failed at the end: {error_line(e)}")
         return res
+
+
+def _observer_name(o) -> str:
+    return getattr(o, "name", None) or type(o).__name__
 
 
 def _spread_summary(spreads: list[float]) -> dict | None:

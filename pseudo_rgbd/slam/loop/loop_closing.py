@@ -21,14 +21,13 @@ corrected onto the new keyframe's exactly as a loop (event kind "join"; not coun
 
 from __future__ import annotations
 
-import queue
-import threading
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from ...geometry.transforms import inv_T
+from ..worker import QueueWorker
 from .config import LoopConfig
 from .database import ConsistencyChecker, KeyframeDatabase
 from .pose_graph import correct_points, essential_graph_edges, loop_correction, optimize_pose_graph
@@ -119,17 +118,10 @@ class LoopCloser:
         self.events: list[LoopEvent] = []
         self.epoch = 0
         self.last_loop_kf = -(10**9)
-        self.error: BaseException | None = None
         # called as f(kf, epoch) in this thread after each place-recognition loop (System: global BA)
         self.after_correction = None
         self.time_s = 0.0
-        self._q: queue.Queue = queue.Queue()
-        self._busy = False
-        self._stop = threading.Event()
-        self._thread = None
-        if threaded:
-            self._thread = threading.Thread(target=self._loop, name="loop-closing", daemon=True)
-            self._thread.start()
+        self._worker = QueueWorker("loop-closing", self._process_items, threaded)
 
     # ------------------------------------------------------------------------------ interface
     @property
@@ -144,7 +136,12 @@ class LoopCloser:
 
     @property
     def idle(self) -> bool:
-        return not self._busy and self._q.empty()
+        return self._worker.idle
+
+    @property
+    def error(self) -> BaseException | None:
+        """The exception that stopped the loop-closing thread, if any."""
+        return self._worker.error
 
     def protected_keyframes(self) -> set[int]:
         """Keyframes carrying loop edges: keyframe culling should keep them (ORB-SLAM2 mbNotErase)."""
@@ -159,11 +156,8 @@ class LoopCloser:
         return r
 
     def insert(self, kf) -> None:
-        """Queue a new keyframe (call after local mapping has processed it)."""
-        if self._thread is not None:
-            self._q.put(kf)
-        else:
-            self.process(kf)
+        """Queue a new keyframe (call after local mapping has processed it); inline without a thread."""
+        self._worker.put(kf)
 
     def erase(self, kf_id: int) -> None:
         """A keyframe was culled: drop it from the database."""
@@ -171,31 +165,16 @@ class LoopCloser:
             self.db.erase(kf_id)
 
     def finish(self, timeout: float = 120.0) -> None:
-        if self._thread is not None:
-            t0 = time.time()
-            while not self.idle and time.time() - t0 < timeout and self._thread.is_alive():
-                time.sleep(0.01)
-            self._stop.set()
-            self._thread.join(timeout=timeout)
+        """Process the queued keyframes, then stop the thread."""
+        self._worker.stop(drain=True, timeout=timeout)
 
     def abort(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=30)
+        """Stop after the keyframe being processed (its correction and global BA finish first)."""
+        self._worker.stop(drain=False, timeout=30)
 
-    def _loop(self) -> None:
-        while not self._stop.is_set():
-            try:
-                kf = self._q.get(timeout=0.02)
-            except queue.Empty:
-                continue
-            self._busy = True
-            try:
-                self.process(kf)
-            except BaseException as e:  # kept for the main thread
-                self.error = e
-            finally:
-                self._busy = False
+    def _process_items(self, kfs: list) -> None:
+        for kf in kfs:
+            self.process(kf)
 
     # ------------------------------------------------------------------------------ per keyframe
     def process(self, kf) -> LoopEvent | None:
