@@ -21,7 +21,9 @@ def register(subparsers) -> None:
                     "Writes trajectory.tum, trajectory.kitti, keyframes.tum, map_points.ply and run.json to --out "
                     "(docs/outputs.md); while it runs, OUT/trajectory.partial.tum holds every tracked frame.",
     )
-    p.add_argument("input", help="video file, image folder, TUM RGB-D folder, KITTI sequence folder or 7-Scenes folder")
+    p.add_argument("input", help="video file, image folder, TUM RGB-D folder, KITTI sequence folder, 7-Scenes folder, "
+                                 "or live: a camera (0, /dev/video0) or a stream URL (rtsp://, http:// MJPEG) with "
+                                 "--calib")
     p.add_argument("--calib", default=None, help="calibration file (default: the sequence's own)")
     p.add_argument("--model", default=None, help="model folder models/NAME (default: models/kitti for KITTI "
                                                   "sequences, models/7scenes for everything else)")
@@ -50,6 +52,12 @@ def register(subparsers) -> None:
                         "within MINUTES (reading the frames, training and the export), write it to "
                         "OUT/adapted_model and track with it; a second run with the same input, model and budget "
                         "reuses it (default 0 = off)")
+    p.add_argument("--realtime", action="store_true",
+                   help="play a file at its own frame rate and drop the frames tracking cannot keep up with, as a live "
+                        "source always does (default: every frame, however long it takes)")
+    p.add_argument("--pose-out", default=None, metavar="PATH|-",
+                   help="also write each frame's pose as a TUM line the moment it is known, flushed per line: a file, "
+                        "a FIFO, or - for stdout (the end-of-run summary then goes to stderr)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -123,22 +131,30 @@ class _Stoppable:
             yield fd
 
 
-def _ground_truth(gt_poses, res):
-    """Trajectory of the ground-truth poses of the processed frames (the first len(res.poses) selected
-    frames), without the frames that have none; None without ground truth."""
+def _ground_truth(gt_poses, res, indices=None):
+    """Trajectory of the ground-truth poses of the processed frames, without the frames that have none; None
+    without ground truth. gt_poses[k] belongs to the k-th selected frame, whose source index is indices[k]
+    (frames skipped as unreadable or dropped are matched by index; without indices: the first frames)."""
     import numpy as np
 
     from ..io.trajectory import Trajectory
 
-    n = len(res.poses)
-    if gt_poses is None or len(gt_poses) < n:
+    if gt_poses is None:
         return None
-    g = np.asarray(gt_poses[:n])
+    if indices is not None:
+        pos = {int(s): k for k, s in enumerate(indices)}
+        sel = [pos.get(int(i), len(gt_poses)) for i in res.indices]
+    else:
+        sel = list(range(len(res.poses)))
+    if any(k >= len(gt_poses) for k in sel):
+        return None
+    g = np.asarray(gt_poses)[np.asarray(sel, dtype=np.int64)].reshape(-1, 4, 4)
     ok = np.isfinite(g).all(axis=(1, 2))
     return Trajectory(res.stamps[ok], g[ok])
 
 
 def run(args) -> int:
+    from ..io.live import LiveSequence, RealtimeSequence, is_live_source
     from ..io.sequences import open_sequence
     from ..slam.config import default_config_path
     from ..slam.depth_source import NetDepth, SensorDepth
@@ -148,7 +164,15 @@ def run(args) -> int:
 
     if args.rerun_url and args.rerun != "connect":
         raise ConfigError(f"--rerun-url {args.rerun_url}: only used with --rerun connect (got --rerun {args.rerun})")
-    seq = open_sequence(args.input, args.frames, args.calib)
+    live = is_live_source(args.input)
+    if live:
+        for flag, bad in (("--frames", args.frames), ("--adapt", args.adapt), ("--depth sensor", args.depth == "sensor")):
+            if bad:
+                raise ConfigError(f"{args.input}: {flag} needs a file or folder (a live camera or stream has no "
+                                  "frame list to select from, adapt on, or sensor depth)")
+        seq = LiveSequence(args.input, args.calib)
+    else:
+        seq = open_sequence(args.input, args.frames, args.calib)
     if seq.camera is None:
         raise ConfigError(f"{args.input}: no calibration found; pass --calib CAM.yaml")
     kitti = _is_kitti(seq)
@@ -205,9 +229,15 @@ def run(args) -> int:
         print(f"warning: model folder {model_dir} has no pose network (pose.onnx): each frame starts from "
               "constant-velocity motion", file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
-    system = System(seq.camera, cfg, depth, motion, total_frames=len(seq), loop_cfg=loop_cfg,
+    indices = None if live else getattr(seq, "indices", None)  # source index of each selected frame (ground-truth association)
+    if args.realtime and not live:
+        seq = RealtimeSequence(seq)
+    system = System(seq.camera, cfg, depth, motion, total_frames=None if live else len(seq), loop_cfg=loop_cfg,
                     loop_closing=not args.no_loop)
     system.observers.append(PoseJournal(out / JOURNAL_NAME))  # a kill -9 leaves every tracked frame
+    if args.pose_out:
+        system.observers.append(PoseJournal(sys.stdout if args.pose_out == "-" else Path(args.pose_out)))
+    report = sys.stderr if args.pose_out == "-" else sys.stdout  # stdout carries the poses with --pose-out -
     from ..slam.observers import make_observers
 
     unit = 1.0
@@ -226,15 +256,18 @@ def run(args) -> int:
              "model": str(model_dir) if model is not None else None, "motion_model": motion.kind,
              "loop_closing": not args.no_loop, "slam_config": system.cfg.to_dict(),
              "loop_config": dataclasses.asdict(loop_cfg), "adapt": adapt_info,
-             "unreadable_frames": getattr(seq, "unreadable", [])}  # filled while the sequence is read
+             "live": live, "realtime": bool(args.realtime or live),
+             # filled while the sequence is read
+             "unreadable_frames": getattr(seq, "unreadable", []), "dropped_frames": getattr(seq, "dropped", [])}
 
     # the trajectory, map points and run.json are written as soon as the result exists, before the dense map and
     # the viewer finish (a second Ctrl-C or a kill during mesh extraction keeps them); run.json again after them
-    system.on_result = lambda r: write_outputs(r, out, extra, gt=_ground_truth(gt_poses, r))
+    system.on_result = lambda r: write_outputs(r, out, extra, gt=_ground_truth(gt_poses, r, indices))
     stopped = threading.Event()
     old_term = _stop_on_sigterm(stopped)
     try:
-        res = system.run(_Stoppable(seq, stopped), progress=not args.no_progress)
+        res = system.run(_Stoppable(seq, stopped), progress=not args.no_progress,
+                         prefetch=1 if extra["realtime"] else 2, fresh=extra["realtime"])
         if stopped.is_set():  # the signal came after the last frame was read, and its exception was swallowed
             e = KeyboardInterrupt("signal 15")
             e.slam_result = res  # type: ignore[attr-defined]
@@ -251,8 +284,8 @@ def run(args) -> int:
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
     s = write_run_json(res, out, extra)
-    print(timing_table(s))
-    print(f"outputs written to {out}")
+    print(timing_table(s), file=report)
+    print(f"outputs written to {out}", file=report)
     return 1 if _report_errors(res) else 0
 
 

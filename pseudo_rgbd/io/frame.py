@@ -25,7 +25,8 @@ class FrameData:
 
     index: position in the source sequence (before selection); timestamp in seconds;
     image: (H,W,3) uint8 RGB (grayscale replicated); depth: (H,W) float32 metres, 0 = invalid,
-    or None; pose_gt: ground-truth camera-to-world 4x4 (float64) or None.
+    or None; pose_gt: ground-truth camera-to-world 4x4 (float64) or None; t_read: time.perf_counter() when a
+    live source delivered it (the start of its latency; None: when the SLAM starts preparing it).
     """
 
     index: int
@@ -33,6 +34,7 @@ class FrameData:
     image: np.ndarray
     depth: np.ndarray | None = None
     pose_gt: np.ndarray | None = None
+    t_read: float | None = None
 
 
 def parse_frames(spec: str | None, n: int, allow_empty: bool = False) -> range:

@@ -89,6 +89,8 @@ def run_summary(res: SlamResult, extra: dict | None = None) -> dict:
         "frames_without_pose": {"count": 0, "reason": None},
         "frames_without_depth": [int(i) for i in res.frames_without_depth],
         "unreadable_frames": [],
+        "dropped_frames": [],
+        "latency_ms": res.latency_ms,
         "interrupted": bool(res.interrupted),
         "errors": list(res.errors),
         "stats": res.stats,
@@ -121,7 +123,10 @@ def write_outputs(res: SlamResult, out_dir: str | Path, extra: dict | None = Non
 def write_run_json(res: SlamResult, out_dir: str | Path, extra: dict | None = None) -> dict:
     """Write (or rewrite, e.g. once the dense map and the viewer have finished) OUT/run.json; returns it."""
     summary = run_summary(res, extra)
-    missing = res.n_input_frames - len(res.poses)
+    n_dropped = len(summary["dropped_frames"])
+    if summary.get("live"):  # a camera or stream: every frame that arrived was processed or dropped
+        summary["input_frames"] = len(res.poses) + n_dropped
+    missing = res.n_input_frames - len(res.poses) - n_dropped
     if missing > 0:
         summary["frames_without_pose"] = {"count": int(missing), "reason": "run stopped before these frames"}
     write_atomic(Path(out_dir) / "run.json", json.dumps(summary, indent=2) + "\n")
@@ -135,6 +140,10 @@ def timing_table(summary: dict) -> str:
              f"keyframes {summary['keyframes']}  map points {summary['map_points']}",
              f"wall {summary['wall_s']:.1f} s  ({summary['fps']:.1f} frames/s)",
              "mean ms per frame: " + "  ".join(f"{k} {t[k]:.1f}" for k in TIMING_KEYS)]
+    lat = summary.get("latency_ms")
+    if lat:
+        lines.append(f"latency (frame read -> pose) median {lat['median']:.1f} ms, p95 {lat['p95']:.1f} ms; "
+                     f"dropped frames {len(summary.get('dropped_frames') or [])}")
     base = t["depth"] + t["features"]
     if base > 0 and summary["frames"]:
         ovh = 1000.0 * summary["wall_s"] / summary["frames"] / base

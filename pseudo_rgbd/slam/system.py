@@ -100,11 +100,13 @@ class SlamResult:
     stats: dict = field(default_factory=dict)
     errors: list[str] = field(default_factory=list)  # one line per failure (the first one stopped the run)
     frames_without_depth: list[int] = field(default_factory=list)  # source indices tracked without usable depth
+    latency_ms: dict | None = None  # {median, p95, max, n}: frame read -> pose available (System.latencies)
 
 
 @dataclass
 class _Prepared:
     fd: FrameData
+    t_read: float
     image: np.ndarray
     depth: np.ndarray
     depth_kp: np.ndarray | None
@@ -187,6 +189,7 @@ class System:
         self._n = 0
         self._finished: SlamResult | None = None
         self.frames_without_depth: list[int] = []  # source indices whose depth was (nearly) all invalid
+        self.latencies: list[float] = []  # per frame: seconds from read (FrameData.t_read) to pose and observers
         if self.cam.has_distortion:
             self._maps = self.cam.undistort_maps()
         else:
@@ -197,6 +200,7 @@ class System:
         """Per-frame work that does not need the map: resize, depth, pose-net motion, ORB features (in a
         worker thread, beside the networks). Thread-safe with respect to tracking (run() does it frames
         ahead in a reader thread)."""
+        t_read = fd.t_read if fd.t_read is not None else time.perf_counter()
         img = fd.image
         if img.shape[1] != self.size[0]:
             img = cv2.resize(img, self.size, interpolation=cv2.INTER_AREA)
@@ -209,7 +213,7 @@ class System:
         T_rel = self.motion.relative_net(fd.image, prev_image)
         t_pose = time.perf_counter() - t
         feats, t_feat = feat.result()
-        return _Prepared(fd, img, D, D_kp, feats, T_rel, t_depth, t_pose, t_feat)
+        return _Prepared(fd, t_read, img, D, D_kp, feats, T_rel, t_depth, t_pose, t_feat)
 
     def _checked_depth(self, fd: FrameData, D: np.ndarray | None) -> np.ndarray | None:
         """Depth with non-finite values set to 0 (invalid); a frame with less than depth_min_valid of its pixels
@@ -298,25 +302,31 @@ class System:
             res.new_keyframe.depth_map = None
         f.image = None
         self._n += 1
+        self.latencies.append(time.perf_counter() - prep.t_read)
         return rec
 
     # -------------------------------------------------------------------------------- run / finish
-    def run(self, sequence, progress: bool = True, prefetch: int = 2) -> SlamResult:
+    def run(self, sequence, progress: bool = True, prefetch: int = 2, fresh: bool = False) -> SlamResult:
         """Process every frame of a sequence; reading, depth, pose net and features of the next frames
-        run in a reader thread (``prefetch`` frames ahead; 0 = inline). On KeyboardInterrupt or an
-        exception: finish with what exists, attach the result to the exception (``exc.slam_result``)
-        and re-raise."""
+        run in a reader thread (``prefetch`` frames ahead; 0 = inline). ``fresh`` (live sources, which keep only
+        their newest frame): the reader takes the next frame only once tracking has taken the prepared one, so no
+        prepared frame grows old in the queue. On KeyboardInterrupt or an exception: finish with what exists,
+        attach the result to the exception (``exc.slam_result``) and re-raise."""
         bar = None
         if progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=len(sequence), unit="frame", desc="slam", dynamic_ncols=True)
+            try:
+                total = len(sequence)
+            except TypeError:  # a live source
+                total = None
+            bar = tqdm(total=total, unit="frame", desc="slam", dynamic_ncols=True)
         stop = threading.Event()
         reader = None
         try:
             if prefetch > 0:
                 q: queue.Queue = queue.Queue(maxsize=prefetch)
-                reader = threading.Thread(target=self._reader, args=(sequence, q, stop), name="slam-reader",
+                reader = threading.Thread(target=self._reader, args=(sequence, q, stop, fresh), name="slam-reader",
                                           daemon=True)
                 reader.start()
                 items = _drain(q)
@@ -351,7 +361,7 @@ class System:
             yield self.prepare(fd, prev)
             prev = fd.image
 
-    def _reader(self, sequence, q: "queue.Queue", stop: threading.Event) -> None:
+    def _reader(self, sequence, q: "queue.Queue", stop: threading.Event, fresh: bool = False) -> None:
         def put(item) -> bool:
             while not stop.is_set():
                 try:
@@ -361,17 +371,27 @@ class System:
                     continue
             return False
 
+        frames = iter(sequence)
         try:
             prev = None
-            for fd in sequence:
+            while True:
+                while fresh and not q.empty() and not stop.is_set():  # the prepared frame is not taken yet
+                    time.sleep(0.002)
                 if stop.is_set():
                     return
+                fd = next(frames, None)
+                if fd is None:
+                    break
                 if not put(self.prepare(fd, prev)):
                     return
                 prev = fd.image
             put(_END)
         except BaseException as e:  # includes a KeyboardInterrupt raised by the reader
             put(_Raise(e))
+        finally:
+            close = getattr(frames, "close", None)
+            if close is not None:  # a generator: its cleanup (a live source's reader thread) runs now
+                close()
 
     def _loop_events(self) -> None:
         """Tell observers about loops corrected since the last call; the tracker follows merged segments."""
@@ -429,6 +449,7 @@ class System:
             n_input_frames=self.total_frames if self.total_frames is not None else len(self.records),
             interrupted=interrupted,
             frames_without_depth=sorted(self.frames_without_depth),
+            latency_ms=_latency_summary(self.latencies),
             stats={"ba_runs": self.local_mapping.n_ba, "global_ba_runs": self.local_mapping.n_global_ba,
                    "global_ba_s": round(self.local_mapping.global_ba_s, 3), "kf_culled": self.local_mapping.n_kf_culled,
                    "points_culled": self.local_mapping.n_pt_culled, "segments": self.tracker.n_segments,
@@ -464,6 +485,15 @@ class System:
 
 def _observer_name(o) -> str:
     return getattr(o, "name", None) or type(o).__name__
+
+
+def _latency_summary(latencies: list[float]) -> dict | None:
+    """Median / p95 / max of the per-frame latency, milliseconds."""
+    if not latencies:
+        return None
+    a = 1000.0 * np.asarray(latencies)
+    return {"median": round(float(np.median(a)), 2), "p95": round(float(np.percentile(a, 95)), 2),
+            "max": round(float(a.max()), 2), "n": len(a)}
 
 
 def _spread_summary(spreads: list[float]) -> dict | None:
