@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from pseudo_rgbd.cli.cmd_run import GENERAL_MODEL, default_model_dir
+from pseudo_rgbd.api import GENERAL_MODEL, default_model_dir
 from pseudo_rgbd.cli.main import main
 from pseudo_rgbd.io.sequences import open_sequence
 from pseudo_rgbd.paths import MODELS_DIR

@@ -10,8 +10,8 @@ import sys
 import threading
 from pathlib import Path
 
+from ..api import default_model_dir, depth_and_motion, load_configs
 from ..errors import ConfigError, ModelError
-from ..paths import MODELS_DIR
 
 
 def register(subparsers) -> None:
@@ -64,40 +64,6 @@ def register(subparsers) -> None:
 
 def _is_kitti(seq) -> bool:
     return type(seq).__name__ == "KittiSequence"
-
-
-DATASET_MODELS = {"KittiSequence": "kitti", "SevenScenesSequence": "7scenes"}  # reader -> its dataset's model
-# every other input (videos, image folders, TUM folders): the model that tracks unseen video best so far. The
-# general candidate of configs/train/general.yaml did not beat models/7scenes on the synthetic fast-rotation
-# handheld (0.374 against 0.212 deg/frame) nor on KITTI 07 (11.7 against 5.4 m), so it is not shipped.
-GENERAL_MODEL = "7scenes"
-
-
-def default_model_dir(seq) -> Path:
-    """models/kitti for KITTI sequences, models/7scenes for 7-Scenes folders, else GENERAL_MODEL."""
-    return MODELS_DIR / DATASET_MODELS.get(type(seq).__name__, GENERAL_MODEL)
-
-
-LOOP_PREFIX = "loop."  # --set keys with this prefix go to the loop config
-
-
-def _configs(cfg_path: Path, args):
-    """(SlamConfig, LoopConfig) from their YAML files plus the --set overrides (loop.KEY -> the loop config)."""
-    from ..flat_config import parse_key_values
-    from ..slam.config import SlamConfig
-    from ..slam.loop.config import LoopConfig, default_loop_config_path
-
-    kv = parse_key_values(args.set)
-    loop_kv = {k[len(LOOP_PREFIX):]: v for k, v in kv.items() if k.startswith(LOOP_PREFIX)}
-    slam_kv = {k: v for k, v in kv.items() if not k.startswith(LOOP_PREFIX)}
-    loop_path = Path(args.loop_config) if args.loop_config else default_loop_config_path()
-    cfg = SlamConfig.from_yaml(cfg_path)
-    if slam_kv:
-        cfg = SlamConfig.from_dict({**cfg.to_dict(), **slam_kv}, f"{cfg_path} + --set")
-    loop_cfg = LoopConfig.from_yaml(loop_path)
-    if loop_kv:
-        loop_cfg = LoopConfig.from_dict({**dataclasses.asdict(loop_cfg), **loop_kv}, f"{loop_path} + --set loop.*")
-    return cfg, loop_cfg
 
 
 def _stop_on_sigterm(stopped: threading.Event):
@@ -157,8 +123,6 @@ def run(args) -> int:
     from ..io.live import LiveSequence, RealtimeSequence, is_live_source
     from ..io.sequences import open_sequence
     from ..slam.config import default_config_path
-    from ..slam.depth_source import NetDepth, SensorDepth
-    from ..slam.motion_model import MotionModel
     from ..slam.run_outputs import JOURNAL_NAME, PoseJournal, timing_table, write_outputs, write_run_json
     from ..slam.system import System
 
@@ -177,7 +141,7 @@ def run(args) -> int:
         raise ConfigError(f"{args.input}: no calibration found; pass --calib CAM.yaml")
     kitti = _is_kitti(seq)
     cfg_path = Path(args.config) if args.config else default_config_path("kitti" if kitti else "tum")
-    cfg, loop_cfg = _configs(cfg_path, args)
+    cfg, loop_cfg = load_configs(cfg_path, args.set, args.loop_config)
     if args.motion:
         cfg = cfg.replace(motion_model=args.motion)
     elif args.depth == "sensor" and cfg.motion_model == "pose_net":
@@ -217,10 +181,7 @@ def run(args) -> int:
 
             raise SequenceError(f"{args.input}: --depth sensor needs a sequence with depth maps (this one has none); "
                                 "use --depth net")
-        depth = SensorDepth(cfg.depth_scale)
-    else:
-        depth = NetDepth(model, cfg.depth_scale)
-    motion = MotionModel(cfg.motion_model, model, cfg.depth_scale)
+    depth, motion = depth_and_motion(cfg, model, args.depth)
     if args.motion == "pose_net" and motion.kind != "pose_net":
         why = "has no pose network (pose.onnx)" if model is not None else "has no model (model.json not found)"
         raise ModelError(f"--motion pose_net: model folder {model_dir} {why}; use --motion constant_velocity or "

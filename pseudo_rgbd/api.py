@@ -1,0 +1,158 @@
+"""The Python API: Pseudo-RGBD SLAM fed frame by frame from your own loop (a robot's camera callback, a
+notebook), and the choices ``pseudo-rgbd run`` makes on the command line.
+
+Usage::
+
+    from pseudo_rgbd.api import Slam
+
+    with Slam("cam.yaml") as slam:                  # default model, indoor preset
+        for image, t in my_camera():                # image: (H,W,3) uint8 RGB at the calibration's size
+            p = slam.track(image, t)                # p.T_wc: 4x4 camera-to-world, map units; p.tracked
+    result = slam.result                            # SlamResult: every pose after BA and loops, the map
+    slam.write("out/")                              # trajectory.tum, keyframes.tum, map_points.ply, run.json
+
+Poses are in metres with sensor depth (``depth="sensor"``, pass ``depth=`` to ``track``), in the network's units
+otherwise. Local mapping and loop closing run in their threads as in ``run``; ``track`` returns once the frame is
+tracked.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .camera import Camera
+from .errors import ConfigError, SequenceError
+from .io.frame import FrameData
+from .paths import MODELS_DIR
+
+DATASET_MODELS = {"KittiSequence": "kitti", "SevenScenesSequence": "7scenes"}  # reader -> its dataset's model
+# every other input (videos, image folders, TUM folders, live cameras, this API): the model that tracks unseen video
+# best so far. The general candidate of configs/train/general.yaml did not beat models/7scenes on the synthetic
+# fast-rotation handheld (0.374 against 0.212 deg/frame) nor on KITTI 07 (11.7 against 5.4 m), so it is not shipped.
+GENERAL_MODEL = "7scenes"
+PRESETS = ("tum", "kitti")  # configs/slam/NAME.yaml: indoor handheld / driving
+LOOP_PREFIX = "loop."  # override keys with this prefix go to the loop config
+
+
+def default_model_dir(seq=None) -> Path:
+    """models/kitti for KITTI sequences, models/7scenes for 7-Scenes folders, else models/GENERAL_MODEL."""
+    return MODELS_DIR / DATASET_MODELS.get(type(seq).__name__, GENERAL_MODEL)
+
+
+def load_configs(cfg_path: str | Path, overrides: list[str] | tuple = (), loop_config: str | Path | None = None):
+    """(SlamConfig, LoopConfig) from their YAML files plus KEY=VALUE overrides (loop.KEY -> the loop config)."""
+    from .flat_config import parse_key_values
+    from .slam.config import SlamConfig
+    from .slam.loop.config import LoopConfig, default_loop_config_path
+
+    kv = parse_key_values(list(overrides))
+    loop_kv = {k[len(LOOP_PREFIX):]: v for k, v in kv.items() if k.startswith(LOOP_PREFIX)}
+    slam_kv = {k: v for k, v in kv.items() if not k.startswith(LOOP_PREFIX)}
+    loop_path = Path(loop_config) if loop_config else default_loop_config_path()
+    cfg = SlamConfig.from_yaml(cfg_path)
+    if slam_kv:
+        cfg = SlamConfig.from_dict({**cfg.to_dict(), **slam_kv}, f"{cfg_path} + --set")
+    loop_cfg = LoopConfig.from_yaml(loop_path)
+    if loop_kv:
+        loop_cfg = LoopConfig.from_dict({**dataclasses.asdict(loop_cfg), **loop_kv}, f"{loop_path} + --set loop.*")
+    return cfg, loop_cfg
+
+
+def depth_and_motion(cfg, model, depth: str):
+    """(DepthSource, MotionModel) of a run: the network's depth or the sensor's, and the config's motion model."""
+    from .slam.depth_source import NetDepth, SensorDepth
+    from .slam.motion_model import MotionModel
+
+    source = SensorDepth(cfg.depth_scale) if depth == "sensor" else NetDepth(model, cfg.depth_scale)
+    return source, MotionModel(cfg.motion_model, model, cfg.depth_scale)
+
+
+@dataclass
+class TrackedPose:
+    """One tracked frame: its number (in the order given), timestamp (s), T_wc (4x4, map units, the online
+    estimate), whether it was tracked against the map, and its inlier count."""
+
+    index: int
+    timestamp: float
+    T_wc: np.ndarray
+    tracked: bool
+    n_inliers: int
+
+
+class Slam:
+    """Pseudo-RGBD (or RGB-D) SLAM on frames you feed. ``calib``: a Camera or a calibration file (any format
+    ``--calib`` reads; ``image_size`` for files without a size). ``model``: a model folder (default
+    models/GENERAL_MODEL; not needed with ``depth="sensor"``). ``preset``: ``tum`` (indoor) or ``kitti``
+    (driving), or ``config`` a SLAM YAML; ``overrides``: KEY=VALUE strings as ``run --set``."""
+
+    def __init__(self, calib: Camera | str | Path, model: str | Path | None = None, depth: str = "net",
+                 preset: str = "tum", config: str | Path | None = None, overrides: list[str] | tuple = (),
+                 loop_closing: bool = True, image_size: tuple[int, int] | None = None, fps: float = 30.0):
+        from .camera.calib import load_calibration
+        from .slam.config import default_config_path
+        from .slam.system import System
+
+        if depth not in ("net", "sensor"):
+            raise ConfigError(f"depth '{depth}': expected 'net' or 'sensor'")
+        if preset not in PRESETS:
+            raise ConfigError(f"preset '{preset}': expected one of {', '.join(PRESETS)}")
+        self.camera = calib if isinstance(calib, Camera) else load_calibration(calib, image_size=image_size)
+        cfg, loop_cfg = load_configs(config or default_config_path(preset), overrides)
+        if depth == "sensor" and cfg.motion_model == "pose_net":
+            cfg = cfg.replace(motion_model="constant_velocity")  # metric depth, network-unit pose translation
+        self.model = None
+        if depth == "net" or cfg.motion_model == "pose_net":
+            from .learning.onnx_model import load_model
+
+            self.model = load_model(Path(model) if model else default_model_dir())
+        source, motion = depth_and_motion(cfg, self.model, depth)
+        self.depth = depth
+        self.fps = float(fps)
+        self.system = System(self.camera, cfg, source, motion, loop_cfg=loop_cfg, loop_closing=loop_closing)
+        self.result = None
+        self._n = 0
+
+    def track(self, image: np.ndarray, timestamp: float | None = None, depth: np.ndarray | None = None
+              ) -> TrackedPose:
+        """Track one frame: image (H,W,3) uint8 RGB or (H,W) gray at the calibration's size; timestamp in
+        seconds (default: frame number / fps); depth (H,W) float32 metres, 0 = invalid (``depth="sensor"``)."""
+        if self.result is not None:
+            raise RuntimeError("Slam.track after finish()")
+        img = np.asarray(image)
+        if img.ndim == 2:
+            img = np.repeat(img[:, :, None], 3, axis=2)
+        w, h = self.camera.width, self.camera.height
+        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8 or img.shape[:2] != (h, w):
+            raise SequenceError(f"frame {self._n}: image {img.shape} {img.dtype}, expected ({h}, {w}, 3) uint8 RGB "
+                                "(the calibration's size)")
+        if self.depth == "sensor" and depth is None:
+            raise SequenceError(f"frame {self._n}: depth='sensor' needs depth= with each frame")
+        t = float(timestamp) if timestamp is not None else self._n / self.fps
+        rec = self.system.process(FrameData(self._n, t, img, depth))
+        m = self.system.map
+        with m.lock:
+            T_wc = m.kf_pose(rec.ref_kf) @ rec.T_ref_c
+        self._n += 1
+        return TrackedPose(rec.index, rec.timestamp, T_wc, rec.tracked, rec.n_inliers)
+
+    def finish(self):
+        """Stop local mapping and loop closing; returns the SlamResult (also ``self.result``). Idempotent."""
+        if self.result is None:
+            self.result = self.system.finish()
+        return self.result
+
+    def write(self, out_dir: str | Path) -> dict:
+        """Write the run's outputs (docs/outputs.md) into out_dir; returns the run.json dict."""
+        from .slam.run_outputs import write_outputs
+
+        return write_outputs(self.finish(), out_dir, {"depth": self.depth})
+
+    def __enter__(self) -> "Slam":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.finish()
