@@ -149,7 +149,7 @@ class Slam:
         """Write the run's outputs (docs/outputs.md) into out_dir; returns the run.json dict."""
         from .slam.run_outputs import write_outputs
 
-        return write_outputs(self.finish(), out_dir, {"depth": self.depth})
+        return write_outputs(self.finish(), out_dir, {"camera": self.camera.to_dict(), "depth": self.depth})
 
     def __enter__(self) -> "Slam":
         return self

@@ -213,7 +213,8 @@ def run(args) -> int:
         unit = float(scale or 1.0) / max(cfg.depth_scale, 1e-12)
     system.observers.extend(make_observers(args, system.cam, out, kitti, unit))
     gt_poses = seq.gt_poses() if hasattr(seq, "gt_poses") else None
-    extra = {"input": str(args.input), "config": str(cfg_path), "depth": args.depth,
+    extra = {"input": str(args.input), "frame_selection": args.frames, "calib": args.calib,
+             "camera": seq.camera.to_dict(), "config": str(cfg_path), "depth": args.depth,
              "model": str(model_dir) if model is not None else None, "motion_model": motion.kind,
              "loop_closing": not args.no_loop, "slam_config": system.cfg.to_dict(),
              "loop_config": dataclasses.asdict(loop_cfg), "adapt": adapt_info,

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io.ply import write_ply
 from ..io.trajectory import TUM_HEADER, Trajectory, tum_line, write_atomic, write_kitti, write_tum
 from .system import TIMING_KEYS, SlamObserver, SlamResult
 
@@ -48,25 +49,6 @@ class PoseJournal(SlamObserver):
     def close(self) -> None:
         if self._own and not self._f.closed:
             self._f.close()
-
-
-def write_ply(path: str | Path, xyz: np.ndarray, rgb: np.ndarray | None = None) -> None:
-    """ASCII PLY of points (N,3) with optional uint8 colours (N,3), written whole or not at all."""
-    n = len(xyz)
-    header = ["ply", "format ascii 1.0", f"element vertex {n}", "property float x", "property float y",
-              "property float z"]
-    if rgb is not None:
-        header += ["property uchar red", "property uchar green", "property uchar blue"]
-    header.append("end_header")
-    f = io.StringIO()
-    f.write("\n".join(header) + "\n")
-    if n:
-        if rgb is not None:
-            data = np.concatenate([xyz.astype(np.float64), rgb.astype(np.float64)], 1)
-            np.savetxt(f, data, fmt="%.6f %.6f %.6f %d %d %d")
-        else:
-            np.savetxt(f, xyz, fmt="%.6f %.6f %.6f")
-    write_atomic(path, f.getvalue())
 
 
 def run_summary(res: SlamResult, extra: dict | None = None) -> dict:
