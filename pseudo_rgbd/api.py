@@ -135,7 +135,7 @@ class Slam:
         rec = self.system.process(FrameData(self._n, t, img, depth))
         m = self.system.map
         with m.lock:
-            T_wc = m.kf_pose(rec.ref_kf) @ rec.T_ref_c
+            T_wc = self.system.record_pose(rec)
         self._n += 1
         return TrackedPose(rec.index, rec.timestamp, T_wc, rec.tracked, rec.n_inliers)
 

@@ -242,3 +242,20 @@ def test_a_full_disk_is_one_line_and_what_was_written_stays_valid(small_room, ti
     assert not list(out.glob("*.tmp"))  # no half-written file left behind
     ply = out / "map_points.ply"
     assert not ply.exists() or ply.read_text().startswith("ply")
+
+
+def test_a_tum_folder_with_colour_frames_without_a_depth_partner_runs_to_the_end(tmp_path, capsys):
+    """TUM's one-to-one association leaves some colour frames without depth (also the first one here): sensor mode
+    tracks them without depth and lists them, instead of stopping."""
+    folder = write_tum_folder(synth.generate("room", 300, 320, 240).select("0:30"), tmp_path / "tum", progress=False)
+    lines = (folder / "depth.txt").read_text().splitlines()
+    data = [x for x in lines if not x.startswith("#")]
+    drop = {0, 11, 12}
+    (folder / "depth.txt").write_text("\n".join([x for x in lines if x.startswith("#")]
+                                                + [x for k, x in enumerate(data) if k not in drop]) + "\n")
+    out = tmp_path / "run"
+    assert main(["run", str(folder), "--depth", "sensor", "--out", str(out), "--no-progress", "--no-dense",
+                 "--rerun", "off"]) == 0, capsys.readouterr().err
+    info = json.loads((out / "run.json").read_text())
+    assert info["frames"] == 30 and info["frames_without_depth"] == sorted(drop)
+    assert info["tracked"] >= 28

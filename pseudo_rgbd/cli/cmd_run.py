@@ -176,7 +176,8 @@ def run(args) -> int:
             except ModelError as e:
                 raise ModelError(f"{e}; pass --model models/NAME or --depth sensor") from None
     if args.depth == "sensor":
-        if len(seq) and seq[0].depth is None:
+        has_depth = seq.has_depth() if hasattr(seq, "has_depth") else (len(seq) and seq[0].depth is not None)
+        if not has_depth:
             from ..errors import SequenceError
 
             raise SequenceError(f"{args.input}: --depth sensor needs a sequence with depth maps (this one has none); "

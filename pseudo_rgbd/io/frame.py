@@ -97,6 +97,10 @@ class Sequence(ABC):
     def __len__(self) -> int:
         return len(self.indices)
 
+    def has_depth(self) -> bool:
+        """Whether the sequence has depth maps (some frames may still lack one)."""
+        return len(self) > 0 and self[0].depth is not None
+
     def __getitem__(self, k: int) -> FrameData:
         return self._load(self.indices[k])
 

@@ -484,6 +484,10 @@ class TUMSequence(_LazySequence):
     def _num_frames(self) -> int:
         return len(self.rgb_files)
 
+    def has_depth(self) -> bool:
+        """Any selected frame with a depth partner in depth.txt (frames without one are tracked without depth)."""
+        return any(self.depth_files[i] is not None for i in self.indices)
+
     def _pose(self, i: int) -> np.ndarray | None:
         return None if self._gt is None else self._gt.pose_at(float(self.stamps[i]), self.max_dt, self.gt_max_gap)
 

@@ -66,8 +66,9 @@ class SlamObserver:
 
 @dataclass
 class FrameRecord:
-    """Per input frame: source index, timestamp, reference keyframe and pose relative to it, status
-    (event: "reloc" = relocalised after a loss, "new_segment" = a new map segment started on it, else "")."""
+    """Per input frame: source index, timestamp, reference keyframe and pose relative to it (ref_kf -1: before the
+    map existed, T_ref_c is then T_wc), status (event: "reloc" = relocalised after a loss, "new_segment" = a new
+    map segment started on it, else "")."""
 
     index: int
     timestamp: float
@@ -268,20 +269,21 @@ class System:
                 # the last frame's pose follows BA and loops through its reference keyframe (ORB-SLAM2 UpdateLastFrame)
                 rec = self.records[-1]
                 with self.map.lock:
-                    last.T_wc = self.map.kf_pose(rec.ref_kf) @ rec.T_ref_c
+                    last.T_wc = self.record_pose(rec)
                 T_rel = T_rel if T_rel is not None else self.motion.relative(None, None)
                 T_pred = rigid(last.T_wc @ T_rel)
             else:
                 T_pred = fd.pose_gt.copy() if (fd.pose_gt is not None and cfg.init_from_gt) else np.eye(4)
             res = tr.track(f, T_pred)
             ref = tr.ref_kf
-            T_ref_c = rigid(inv_T(ref.T_wc) @ f.T_wc)
+            T_ref_c = rigid(inv_T(ref.T_wc) @ f.T_wc) if ref is not None else f.T_wc.copy()
         if not res.tracked or last is None or not last.tracked:
             self.motion.reset()  # lost / just relocalised: no velocity to trust (ORB-SLAM2 clears it)
         else:
             self.motion.update(last.T_wc, f.T_wc)
         event = "reloc" if res.relocalized else ("new_segment" if res.reinitialised else "")
-        rec = FrameRecord(fd.index, fd.timestamp, ref.id, T_ref_c, res.tracked, res.n_inliers, event)
+        rec = FrameRecord(fd.index, fd.timestamp, ref.id if ref is not None else -1, T_ref_c, res.tracked,
+                          res.n_inliers, event)
         self.records.append(rec)
         self.timing["tracking"] += time.perf_counter() - t
 
@@ -405,6 +407,10 @@ class System:
                 if hasattr(o, "on_loop"):
                     o.on_loop(ev, self.map)
 
+    def record_pose(self, rec: FrameRecord) -> np.ndarray:
+        """T_wc of a recorded frame: its reference keyframe's current pose times the relative pose (hold map.lock)."""
+        return self.map.kf_pose(rec.ref_kf) @ rec.T_ref_c if rec.ref_kf >= 0 else rec.T_ref_c.copy()
+
     def _worker_errors(self) -> list[tuple[str, BaseException]]:
         return [(n, w.error) for n, w in (("local mapping", self.local_mapping), ("loop closing", self.closer))
                 if w.error is not None]
@@ -429,7 +435,7 @@ class System:
         wall = time.perf_counter() - self._t0
         m = self.map
         with m.lock:
-            poses = np.stack([m.kf_pose(r.ref_kf) @ r.T_ref_c for r in self.records]) if self.records \
+            poses = np.stack([self.record_pose(r) for r in self.records]) if self.records \
                 else np.zeros((0, 4, 4))
             kfs = sorted(m.good_keyframes(), key=lambda k: k.id)
             kf_poses = np.stack([k.T_wc for k in kfs]) if kfs else np.zeros((0, 4, 4))

@@ -193,6 +193,12 @@ class Tracker:
     def track(self, f: Frame, T_wc_pred: np.ndarray) -> TrackResult:
         cfg = self.cfg
         if self.ref_kf is None:
+            if np.count_nonzero(f.depth_kp > 0) < self.segment_min_points:
+                # no map yet and too little depth to start one (a frame without depth, a black frame): wait for
+                # the next frame, as ORB-SLAM2's RGB-D initialisation does
+                f.T_wc = T_wc_pred.copy()
+                f.tracked = False
+                return TrackResult(False, 0, 0, None, False)
             kf = self.initialise(f, T_wc_pred)
             f.tracked = True
             self.last = f
