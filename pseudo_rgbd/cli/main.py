@@ -13,7 +13,7 @@ import sys
 
 from ..errors import PseudoRGBDError
 
-COMMANDS = ["run", "demo", "train", "adapt", "export", "depth", "eval", "synth", "vocab", "rectify", "map"]
+COMMANDS = ["run", "demo", "train", "adapt", "export", "depth", "eval", "synth", "vocab", "rectify", "map", "bench"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,266 @@
+"""`pseudo-rgbd bench kitti|tum|7scenes`: run every sequence of a benchmark, evaluate it, write one report.
+
+Each sequence runs as its own `pseudo-rgbd run` process into OUT/runs/NAME (its log in run.log); a sequence
+finished with the same command is not run again (--force re-runs), so an interrupted bench resumes, and Ctrl-C
+leaves every finished sequence evaluated. --jobs N runs N sequences at once, the CPU cores divided between them
+(OMP threads; the report says how many each run had).
+
+kitti: ROOT/sequences/NN with ROOT/poses/NN.txt; OUT/results/NN.txt (indexed KITTI format, as kitti-odom-eval
+reads it); t_err %, r_err deg/100 m, ATE and RPE from `eval kitti` (7-DoF alignment for pseudo-RGBD, whose scale
+is the network's, 6-DoF for sensor depth). Published numbers sit beside it where they exist: the reference values
+of kitti-odom-eval's example (the shared data README) and the thesis' Table 3.4 (09, 10), and the published
+ORB-SLAM2 stereo / DF-VO trajectories evaluated on the same frames. tum / 7scenes: folders with ground truth;
+ATE (Sim(3) for pseudo-RGBD, SE(3) for sensor depth) and RPE from `eval ate`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ConfigError, SequenceError
+
+SUITES = ("kitti", "tum", "7scenes")
+# published KITTI odometry numbers, unchanged: (method, t_err %, r_err deg/100 m, ATE m, source)
+PUBLISHED_KITTI = {
+    "09": [("kitti-odom-eval example, 7-DoF", 2.884112511407129, 0.24905618674615418, 8.38661922878607,
+            "shared data README (kitti-odom-eval-example0)"),
+           ("Pseudo-RGBD SLAM (Pose CNN)", 5.08, 1.05, 13.40, "thesis Table 3.4"),
+           ("SC-Depth", 7.31, 3.05, 23.56, "thesis Table 3.4")],
+    "10": [("kitti-odom-eval example, 7-DoF", 3.297839536933298, 0.3045899519453301, 6.630158107185018,
+            "shared data README (kitti-odom-eval-example0)"),
+           ("Pseudo-RGBD SLAM (Pose CNN)", 4.32, 2.34, 7.99, "thesis Table 3.4"),
+           ("SC-Depth", 7.79, 4.90, 12.00, "thesis Table 3.4")],
+}
+PUBLISHED_TRAJECTORIES = (("ORB-SLAM2 stereo", "orbslam2-stereo-kitti", "6dof"),
+                          ("DF-VO stereo", "dfvo-stereo-kitti", "6dof"))  # trajectories/FOLDER/NN.txt
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("bench", help="run and evaluate a benchmark (KITTI odometry, TUM RGB-D, 7-Scenes)",
+                              description=__doc__.split("\n\n")[1])
+    p.add_argument("suite", choices=SUITES, help="kitti: an odometry root; tum / 7scenes: sequence folders")
+    p.add_argument("--root", nargs="+", required=True, metavar="PATH",
+                   help="kitti: the KITTI odometry folder (sequences/, poses/); tum / 7scenes: one or more folders")
+    p.add_argument("--seqs", nargs="+", default=None, metavar="NN",
+                   help="kitti: sequences, e.g. 09 10 or 00-10 (default: every sequence with ground truth)")
+    p.add_argument("--model", default=None, help="model folder (default: what `run` picks for each sequence)")
+    p.add_argument("--depth", choices=("net", "sensor"), default="net", help="depth source (default net)")
+    p.add_argument("--frames", default=None, metavar="A:B:C", help="frame selection of every sequence")
+    p.add_argument("--calib", default=None, help="calibration for every sequence (default: each sequence's own)")
+    p.add_argument("--jobs", type=int, default=1, help="sequences run at once (default 1)")
+    p.add_argument("--out", default="out/bench", help="output folder (default out/bench)")
+    p.add_argument("--force", action="store_true", help="run finished sequences again")
+    p.add_argument("--dense", action="store_true", help="also build the dense map (default --no-dense)")
+    p.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", help="config overrides passed to run")
+    p.set_defaults(func=bench)
+
+
+@dataclass
+class Item:
+    """One sequence of a bench: its name, input path, ground truth (KITTI pose file, or None: the run's own)."""
+
+    name: str
+    input: Path
+    gt: Path | None = None
+    row: dict = field(default_factory=dict)
+
+
+def _expand_seqs(specs: list[str]) -> list[str]:
+    out: list[str] = []
+    for s in specs:
+        a, _, b = s.partition("-")
+        if not a.isdigit() or (b and not b.isdigit()):
+            raise ConfigError(f"--seqs {s}: expected sequence numbers such as 09 or a range such as 00-10")
+        out += [f"{i:02d}" for i in range(int(a), int(b or a) + 1)]
+    return out
+
+
+def _items(args) -> list[Item]:
+    if args.suite == "kitti":
+        if len(args.root) != 1:
+            raise ConfigError("bench kitti: --root takes one KITTI odometry folder (with sequences/ and poses/)")
+        root = Path(args.root[0])
+        if not (root / "sequences").is_dir() or not (root / "poses").is_dir():
+            raise SequenceError(f"{root}: expected a KITTI odometry folder with sequences/NN and poses/NN.txt")
+        seqs = _expand_seqs(args.seqs) if args.seqs else sorted(
+            p.name for p in (root / "sequences").iterdir() if (root / "poses" / f"{p.name}.txt").is_file())
+        items = []
+        for s in seqs:
+            if not (root / "sequences" / s).is_dir() or not (root / "poses" / f"{s}.txt").is_file():
+                raise SequenceError(f"{root}: sequence {s} needs sequences/{s}/ and poses/{s}.txt")
+            items.append(Item(s, root / "sequences" / s, root / "poses" / f"{s}.txt"))
+        return items
+    if args.seqs:
+        raise ConfigError(f"bench {args.suite}: --seqs is for kitti; list the folders with --root")
+    names = [Path(r).resolve().name for r in args.root]
+    return [Item(n if names.count(n) == 1 else f"{k:02d}-{n}", Path(r)) for k, (n, r) in
+            enumerate(zip(names, args.root))]
+
+
+def _run_command(args, item: Item, run_dir: Path) -> list[str]:
+    cmd = ["run", str(item.input), "--out", str(run_dir), "--no-progress", "--rerun", "off", "--depth", args.depth]
+    for flag, v in (("--model", args.model), ("--frames", args.frames), ("--calib", args.calib)):
+        if v:
+            cmd += [flag, str(v)]
+    if not args.dense:
+        cmd.append("--no-dense")
+    if args.set:
+        cmd += ["--set", *args.set]
+    return cmd
+
+
+def _run(args, item: Item, out: Path, cores: int) -> bool:
+    """Run one sequence unless it finished with the same command; True if its outputs are complete."""
+    run_dir = out / "runs" / item.name
+    cmd = _run_command(args, item, run_dir)
+    mark = run_dir / "bench.json"
+    if not args.force and mark.is_file():
+        done = json.loads(mark.read_text())
+        if done.get("command") == cmd and done.get("rc") == 0 and (run_dir / "trajectory.tum").is_file():
+            return True
+    run_dir.mkdir(parents=True, exist_ok=True)
+    mark.unlink(missing_ok=True)
+    env = dict(os.environ, OMP_NUM_THREADS=str(cores))
+    print(f"[bench] {item.name}: pseudo-rgbd {' '.join(cmd)}", file=sys.stderr, flush=True)
+    with open(run_dir / "run.log", "w") as log:
+        rc = subprocess.call([sys.executable, "-m", "pseudo_rgbd", *cmd], stdout=log, stderr=subprocess.STDOUT,
+                             env=env)
+    if rc == 130 or rc < 0:
+        raise KeyboardInterrupt
+    mark.write_text(json.dumps({"command": cmd, "rc": rc, "cores": cores}, indent=2) + "\n")
+    if rc != 0:
+        tail = (run_dir / "run.log").read_text().strip().splitlines()[-1:] or ["no output"]
+        print(f"[bench] {item.name}: run failed (exit {rc}): {tail[0]}", file=sys.stderr)
+    return rc == 0
+
+
+def _kitti_row(args, item: Item, out: Path) -> dict:
+    from ..eval.kitti_odometry import evaluate_kitti
+    from ..io.trajectory import Trajectory, read_kitti, read_tum, write_kitti
+
+    run_dir = out / "runs" / item.name
+    est = read_tum(run_dir / "trajectory.tum")
+    times = np.loadtxt(item.input / "times.txt", ndmin=1)
+    idx = np.searchsorted(times, est.stamps)
+    idx = np.clip(idx, 0, len(times) - 1)
+    near = np.where(np.abs(times[np.maximum(idx - 1, 0)] - est.stamps) < np.abs(times[idx] - est.stamps),
+                    np.maximum(idx - 1, 0), idx)
+    if np.abs(times[near] - est.stamps).max() > 1e-6:
+        raise SequenceError(f"{run_dir / 'trajectory.tum'}: stamps not in {item.input / 'times.txt'}")
+    res_path = out / "results" / f"{item.name}.txt"
+    write_kitti(res_path, Trajectory(near.astype(np.float64), est.poses), indexed=True)
+    align = "6dof" if args.depth == "sensor" else "7dof"
+    gt = read_kitti(item.gt)
+    r = evaluate_kitti(gt, read_kitti(res_path), align=align)
+    row = {"name": item.name, "align": align, **r.to_dict(), "results": str(res_path)}
+    published = []
+    frames = set(near.tolist())
+    for method, t, rr, a, src in PUBLISHED_KITTI.get(item.name, []):
+        published.append({"method": method, "t_err": t, "r_err": rr, "ate": a, "source": src, "frames": "all"})
+    from ..paths import data_dir
+
+    for method, folder, al in PUBLISHED_TRAJECTORIES:
+        f = data_dir() / "trajectories" / folder / f"{item.name}.txt"
+        if f.is_file():
+            pub = read_kitti(f)
+            keep = np.array([int(s) in frames for s in pub.stamps])
+            if keep.sum() >= 2:
+                pr = evaluate_kitti(gt, pub.subset(np.flatnonzero(keep)), align=al).to_dict()
+                published.append({"method": method, "t_err": pr["t_err"], "r_err": pr["r_err"], "ate": pr["ate"],
+                                  "source": f"trajectories/{folder}/{item.name}.txt, evaluated here on the same "
+                                            f"frames, {al}",
+                                  "frames": "same"})
+    row["published"] = published
+    return row
+
+
+def _folder_row(args, item: Item, out: Path) -> dict:
+    from ..eval.ate import ate, rpe
+    from ..io.trajectory import read_tum
+
+    run_dir = out / "runs" / item.name
+    gt_path = run_dir / "groundtruth.tum"
+    if not gt_path.is_file():
+        raise SequenceError(f"{item.input}: no ground truth (the run wrote no groundtruth.tum)")
+    ref, est = read_tum(gt_path), read_tum(run_dir / "trajectory.tum")
+    align = "se3" if args.depth == "sensor" else "sim3"
+    a = ate(ref, est, align=align)
+    r = rpe(ref, est, align=align)
+    return {"name": item.name, "align": align, "ate": a["rmse"], "ate_pairs": a["pairs"], "scale": a["scale"],
+            "rpe_trans": r["trans"]["rmse"], "rpe_rot": r["rot"]["rmse"]}
+
+
+def _row(args, item: Item, out: Path) -> dict:
+    row = _kitti_row(args, item, out) if args.suite == "kitti" else _folder_row(args, item, out)
+    info = json.loads((out / "runs" / item.name / "run.json").read_text())
+    mark = json.loads((out / "runs" / item.name / "bench.json").read_text())
+    row.update(frames=info["frames"], tracked=info["tracked"], fps=info["fps"], wall_s=info["wall_s"],
+               cores=mark.get("cores"), model=info.get("model"))
+    return row
+
+
+def _fmt(v, nd=3) -> str:
+    return "–" if v is None else f"{v:.{nd}f}"
+
+
+def _report(args, rows: list[dict], failed: list[str], out: Path, cores: int) -> None:
+    kitti = args.suite == "kitti"
+    keys = ("t_err", "r_err", "ate", "rpe_trans", "rpe_rot", "fps") if kitti else ("ate", "rpe_trans", "rpe_rot", "fps")
+    mean = {k: float(np.mean([r[k] for r in rows if r.get(k) is not None]))
+            for k in keys if any(r.get(k) is not None for r in rows)}
+    doc = {"suite": args.suite, "depth": args.depth, "model": args.model, "frames": args.frames, "jobs": args.jobs,
+           "cores_per_run": cores, "rows": rows, "mean": mean, "failed": failed}
+    (out / "report.json").write_text(json.dumps(doc, indent=2) + "\n")
+    head = {"t_err": "t_err (%)", "r_err": "r_err (°/100 m)", "ate": "ATE (m)", "rpe_trans": "RPE (m)",
+            "rpe_rot": "RPE (°)", "fps": "frames/s"}
+    alignment = ("7-DoF" if args.depth == "net" else "6-DoF") if kitti else ("Sim(3)" if args.depth == "net" else "SE(3)")
+    lines = [f"# bench {args.suite} (depth {args.depth}, {alignment} alignment)", "",
+             f"{len(rows)} sequences, {args.jobs} at a time, {cores} core(s) each; frames {args.frames or 'all'}.", "",
+             "| sequence | tracked | " + " | ".join(head[k] for k in keys) + " |",
+             "|---|---|" + "---|" * len(keys)]
+    for r in rows:
+        lines.append(f"| {r['name']} | {r['tracked']}/{r['frames']} | " + " | ".join(
+            _fmt(r.get(k), 1 if k == "fps" else 3) for k in keys) + " |")
+        for p in r.get("published", []):
+            lines.append(f"| {r['name']} {p['method']} ({p['source']}) | {p['frames']} | {_fmt(p['t_err'])} | "
+                         f"{_fmt(p['r_err'])} | {_fmt(p['ate'])} | | | |")
+    if rows:
+        lines.append("| **mean** | | " + " | ".join(_fmt(mean.get(k), 1 if k == "fps" else 3) for k in keys) + " |")
+    if kitti and any(r.get("segments") == 0 for r in rows):
+        lines += ["", "t_err / r_err: – where a sequence has no complete 100–800 m segment."]
+    if failed:
+        lines += ["", f"Failed runs (see OUT/runs/NAME/run.log): {', '.join(failed)}."]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+
+
+def bench(args) -> int:
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs {args.jobs}: expected at least 1")
+    items = _items(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = min(args.jobs, len(items))
+    cores = max(1, (os.cpu_count() or 1) // jobs)
+    ok: dict[str, bool] = {}
+    try:
+        with ThreadPoolExecutor(jobs) as pool:
+            for item, done in zip(items, pool.map(lambda it: _run(args, it, out, cores), items)):
+                ok[item.name] = done
+    except KeyboardInterrupt:
+        print("[bench] interrupted: reporting the finished sequences", file=sys.stderr)
+    rows = [_row(args, it, out) for it in items if ok.get(it.name)]
+    failed = [n for n, d in ok.items() if not d]
+    _report(args, rows, failed, out, cores)
+    print((out / "report.md").read_text())
+    print(f"wrote {out / 'report.md'} and {out / 'report.json'}")
+    if len(ok) < len(items):
+        return 130
+    return 1 if failed else 0

@@ -1,0 +1,44 @@
+"""`pseudo-rgbd bench`: KITTI on the shared snippet (results file, the same ATE as `eval ate`, the published
+trajectory beside it, resume), and a folder suite on generated TUM folders run two at a time."""
+
+import json
+
+import pytest
+
+import pseudo_rgbd.synth as synth
+from pseudo_rgbd.cli.main import main
+from pseudo_rgbd.eval.ate import ate
+from pseudo_rgbd.io.trajectory import read_kitti
+from pseudo_rgbd.synth.writer import write_tum_folder
+
+
+def test_bench_kitti_writes_results_and_a_report_that_eval_ate_reproduces(kitti_dir, tmp_path, capsys):
+    out = tmp_path / "bench"
+    args = ["bench", "kitti", "--root", str(kitti_dir), "--seqs", "07", "--frames", "0:40", "--out", str(out)]
+    assert main(args) == 0
+    rep = json.loads((out / "report.json").read_text())
+    row = rep["rows"][0]
+    assert row["name"] == "07" and row["frames"] == 40 and row["align"] == "7dof"
+    res = read_kitti(out / "results" / "07.txt")
+    assert list(res.stamps.astype(int)) == list(range(40))  # indexed KITTI, as kitti-odom-eval reads partial runs
+    again = ate(read_kitti(kitti_dir / "poses" / "07.txt"), res, align="sim3")
+    assert row["ate"] == pytest.approx(again["rmse"], rel=1e-9)
+    assert any(p["method"] == "ORB-SLAM2 stereo" and p["frames"] == "same" for p in row["published"])
+    assert "| 07 | " in (out / "report.md").read_text()
+    log = out / "runs" / "07" / "run.log"
+    stamp = log.stat().st_mtime_ns
+    capsys.readouterr()
+    assert main(args) == 0  # finished with the same command: evaluated again, not run again
+    assert log.stat().st_mtime_ns == stamp and "[bench] 07: pseudo-rgbd run" not in capsys.readouterr().err
+
+
+def test_bench_tum_runs_folders_in_parallel_with_sensor_depth(tmp_path):
+    folders = [write_tum_folder(synth.generate("room", 300, 320, 240, seed=s).select("0:40"), tmp_path / f"room{s}",
+                                progress=False) for s in (0, 1)]
+    out = tmp_path / "bench"
+    assert main(["bench", "tum", "--root", *map(str, folders), "--depth", "sensor", "--jobs", "2",
+                 "--out", str(out)]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert [r["name"] for r in rep["rows"]] == ["room0", "room1"] and rep["jobs"] == 2
+    assert all(r["align"] == "se3" and r["ate"] < 0.02 and r["tracked"] == 40 for r in rep["rows"])
+    assert rep["mean"]["ate"] == pytest.approx(sum(r["ate"] for r in rep["rows"]) / 2)
