@@ -14,7 +14,7 @@ import pytest
 
 import pseudo_rgbd.synth as synth
 from pseudo_rgbd.cli.main import main
-from pseudo_rgbd.errors import CalibrationError, SequenceError
+from pseudo_rgbd.errors import SequenceError
 from pseudo_rgbd.eval.ate import ate
 from pseudo_rgbd.io.live import NewestFrame, is_live_source
 from pseudo_rgbd.io.trajectory import Trajectory, read_tum
@@ -143,9 +143,8 @@ def test_live_sources_refuse_what_cannot_work(mjpeg, tmp_path, capsys):
     url, cam = mjpeg
     assert main(["run", url, "--frames", "0:10", "--calib", str(cam), "--out", str(tmp_path / "o")]) == 1
     assert "--frames needs a file or folder" in capsys.readouterr().err
-    with pytest.raises(CalibrationError, match="a --calib file for a live camera or stream"):
-        from pseudo_rgbd.io.live import LiveSequence
-
-        LiveSequence(url, None)
+    assert main(["run", url, "--out", str(tmp_path / "o")]) == 1
+    assert "no calibration found; pass --calib CAM.yaml or --fov DEG" in capsys.readouterr().err
+    from pseudo_rgbd.io.live import LiveSequence
     with pytest.raises(SequenceError, match="cannot be opened as a camera or stream"):
         LiveSequence("http://127.0.0.1:1/nothing.mjpg", cam)

@@ -58,6 +58,13 @@ class Camera:
         K = np.asarray(K, dtype=np.float64)
         return Camera(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), int(width), int(height), **kw)
 
+    @staticmethod
+    def from_fov(width: int, height: int, fov_deg: float) -> "Camera":
+        """A guess without calibration: square pixels, the principal point at the image centre, the horizontal
+        field of view fov_deg, no distortion."""
+        f = 0.5 * width / np.tan(np.radians(fov_deg) / 2)
+        return Camera(float(f), float(f), width / 2.0, height / 2.0, int(width), int(height))
+
     def scaled(self, width: int, height: int) -> "Camera":
         """The same camera for the image resized to (width, height).
 

@@ -11,6 +11,7 @@ import threading
 from pathlib import Path
 
 from ..api import default_model_dir, depth_and_motion, load_configs
+from ..camera import Camera
 from ..errors import ConfigError, ModelError
 
 
@@ -24,7 +25,11 @@ def register(subparsers) -> None:
     p.add_argument("input", help="video file, image folder, TUM RGB-D folder, KITTI sequence folder, 7-Scenes folder, "
                                  "or live: a camera (0, /dev/video0) or a stream URL (rtsp://, http:// MJPEG) with "
                                  "--calib")
-    p.add_argument("--calib", default=None, help="calibration file (default: the sequence's own)")
+    p.add_argument("--calib", default=None, help="calibration file (default: the sequence's own; "
+                                                  "`pseudo-rgbd calibrate` makes one from a chessboard video)")
+    p.add_argument("--fov", type=float, default=None, metavar="DEG",
+                   help="no calibration at all: guess it from the horizontal field of view (square pixels, centred "
+                        "principal point, no distortion); a warning says so")
     p.add_argument("--model", default=None, help="model folder models/NAME (default: models/kitti for KITTI "
                                                   "sequences, models/7scenes for everything else)")
     p.add_argument("--depth", choices=("net", "sensor"), default="net",
@@ -137,8 +142,18 @@ def run(args) -> int:
         seq = LiveSequence(args.input, args.calib)
     else:
         seq = open_sequence(args.input, args.frames, args.calib)
+    if args.fov is not None and not 10 <= args.fov <= 170:
+        raise ConfigError(f"--fov {args.fov:g}: expected a horizontal field of view in degrees (10-170)")
     if seq.camera is None:
-        raise ConfigError(f"{args.input}: no calibration found; pass --calib CAM.yaml")
+        if args.fov is None:
+            raise ConfigError(f"{args.input}: no calibration found; pass --calib CAM.yaml or --fov DEG")
+        w, h = seq.size if hasattr(seq, "size") else seq[0].image.shape[1::-1]
+        seq.camera = Camera.from_fov(w, h, args.fov)
+        print(f"warning: no calibration: guessed from --fov {args.fov:g} (fx = fy = {seq.camera.fx:.1f} px, "
+              "centred); run `pseudo-rgbd calibrate` for an accurate one", file=sys.stderr)
+    elif args.fov is not None:
+        raise ConfigError(f"--fov {args.fov:g}: {args.input} has a calibration ({'--calib' if args.calib else 'its own'}); "
+                          "--fov is for inputs without one")
     kitti = _is_kitti(seq)
     cfg_path = Path(args.config) if args.config else default_config_path("kitti" if kitti else "tum")
     cfg, loop_cfg = load_configs(cfg_path, args.set, args.loop_config)

@@ -13,7 +13,7 @@ import sys
 
 from ..errors import PseudoRGBDError
 
-COMMANDS = ["run", "demo", "train", "adapt", "export", "depth", "eval", "synth", "vocab", "rectify", "map", "bench"]
+COMMANDS = ["run", "demo", "train", "adapt", "export", "depth", "eval", "synth", "vocab", "rectify", "map", "bench", "calibrate"]
 
 
 def build_parser() -> argparse.ArgumentParser:

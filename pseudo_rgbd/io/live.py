@@ -20,7 +20,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..camera.calib import load_calibration
-from ..errors import CalibrationError, SequenceError
+from ..errors import SequenceError
 from .frame import FrameData, Sequence
 
 STREAM_SCHEMES = ("rtsp", "rtsps", "rtmp", "http", "https", "udp", "tcp", "srt")
@@ -110,8 +110,9 @@ class _Dropping:
 
 
 class LiveSequence(_Dropping):
-    """A camera or stream read with cv2.VideoCapture; the calibration (``--calib``) must match its frame size.
-    Timestamps: seconds since the first frame (the reader's clock). Frames are numbered in arrival order."""
+    """A camera or stream read with cv2.VideoCapture; the calibration (``--calib``, else camera None) must match its
+    frame size. Timestamps: seconds since the first frame (the reader's clock). Frames are numbered in arrival
+    order."""
 
     def __init__(self, source: str, calib: str | Path | None):
         super().__init__()
@@ -129,10 +130,7 @@ class LiveSequence(_Dropping):
             raise SequenceError(f"{self.path}: opened, but no frame arrived")
         self._first = (bgr, time.perf_counter())
         self.size = (bgr.shape[1], bgr.shape[0])
-        if calib is None:
-            raise CalibrationError(self.path, None, "a --calib file for a live camera or stream (it has no "
-                                                    "calibration of its own)")
-        self.camera = load_calibration(calib, image_size=self.size)
+        self.camera = load_calibration(calib, image_size=self.size) if calib is not None else None
 
     def __len__(self) -> int:
         raise TypeError(f"{self.path}: a live source has no length")
