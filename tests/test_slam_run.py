@@ -135,3 +135,17 @@ def test_sigterm_whose_exception_is_swallowed_still_stops_the_run(room, tmp_path
     assert main(["run", "synthetic-room", "--depth", "sensor", "--out", str(out), "--no-progress", "--no-dense"]) == 130
     info = json.loads((out / "run.json").read_text())
     assert info["interrupted"] and 10 <= info["frames"] <= 13
+
+
+def test_deterministic_runs_give_the_same_trajectory_bit_for_bit(tmp_path, monkeypatch):
+    seq = synth.generate("room", 300, 320, 240).select("0:60")
+    _patch(monkeypatch, seq)
+    texts = []
+    for k in range(2):
+        out = tmp_path / f"run{k}"
+        assert main(["run", "synthetic-room", "--deterministic", "--out", str(out), "--no-progress", "--no-dense",
+                     "--rerun", "off"]) == 0
+        texts.append((out / "trajectory.tum").read_text())
+        info = json.loads((out / "run.json").read_text())
+        assert info["slam_config"]["local_mapping_thread"] is False and info["slam_config"]["kf_idle_frames"] == 8
+    assert texts[0] == texts[1] and info["tracked"] == 60

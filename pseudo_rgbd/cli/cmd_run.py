@@ -57,6 +57,9 @@ def register(subparsers) -> None:
                         "within MINUTES (reading the frames, training and the export), write it to "
                         "OUT/adapted_model and track with it; a second run with the same input, model and budget "
                         "reuses it (default 0 = off)")
+    p.add_argument("--deterministic", action="store_true",
+                   help="the same trajectory bit for bit on every run: local mapping and loop closing run inline at "
+                        "fixed points (slower; default: in their threads, where runs differ a little)")
     p.add_argument("--realtime", action="store_true",
                    help="play a file at its own frame rate and drop the frames tracking cannot keep up with, as a live "
                         "source always does (default: every frame, however long it takes)")
@@ -157,6 +160,12 @@ def run(args) -> int:
     kitti = _is_kitti(seq)
     cfg_path = Path(args.config) if args.config else default_config_path("kitti" if kitti else "tum")
     cfg, loop_cfg = load_configs(cfg_path, args.set, args.loop_config)
+    if args.deterministic:
+        if args.realtime or live:
+            raise ConfigError("--deterministic: frames dropped by --realtime or a live source differ between runs")
+        from ..slam.config import deterministic
+
+        cfg = deterministic(cfg)
     if args.motion:
         cfg = cfg.replace(motion_model=args.motion)
     elif args.depth == "sensor" and cfg.motion_model == "pose_net":

@@ -64,6 +64,7 @@ class SlamConfig:
     kf_close_untracked: int = 70  # ... and more than this many close points are not
     kf_min_frames: int = 0  # frames between keyframes at least (when local mapping is idle)
     kf_busy_frames: int = 1000  # ... or at least this many while local mapping is busy (its BA cannot be interrupted)
+    kf_idle_frames: int = 0  # inline local mapping: it counts as busy this many frames after a keyframe (0 = idle)
     kf_max_frames: int = 30  # a keyframe at least every this many frames (ORB-SLAM2: fps)
     kf_min_new_points: int = 100  # a keyframe creates points from all close depths, at least this many closest
     # --- local mapping
@@ -104,6 +105,17 @@ class SlamConfig:
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+# run --deterministic: inline local mapping and loop closing (the same trajectory bit for bit on every run) counting
+# as busy this many frames after each keyframe (kf_idle_frames, when the config leaves it 0). 8 measured on 7-Scenes
+# 0-299 (models/7scenes): 34 keyframes against 23 threaded, 13.2 against 16.3 frames/s, ATE 0.028 against 0.030 m.
+DETERMINISTIC_IDLE_FRAMES = 8
+
+
+def deterministic(cfg: "SlamConfig") -> "SlamConfig":
+    """The config of run --deterministic: local mapping inline, busy by frame count."""
+    return cfg.replace(local_mapping_thread=False, kf_idle_frames=cfg.kf_idle_frames or DETERMINISTIC_IDLE_FRAMES)
+
+
 def default_config_path(name: str) -> Path:
     """configs/slam/NAME.yaml."""
     return CONFIGS_DIR / "slam" / f"{name}.yaml"
@@ -127,6 +139,7 @@ _VALID = {
     "bf": (_above(0), "a positive baseline x fx"), "sensor_bf": (_at_least(0), "0 (= bf) or a positive baseline x fx"),
     "th_depth": (_above(0), "a positive factor"), "min_depth": (_at_least(0), "a depth >= 0"),
     "depth_min_valid": (_within(0, 1), "a fraction in [0, 1]"),
+    "kf_idle_frames": (_at_least(0), "0 or a number of frames"),
     "depth_scale": (_above(0), "a positive factor"), "depth_edge_radius": (_at_least(0), "a radius >= 0 pixels"),
     "depth_edge_ratio": (_above(1), "a ratio above 1"),
     "n_features": (_at_least(1), "at least 1 feature"), "scale_factor": (_above(1), "a pyramid scale above 1"),

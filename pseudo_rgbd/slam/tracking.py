@@ -408,7 +408,10 @@ class Tracker:
     def _need_keyframe(self, f: Frame, n_inl: int) -> bool:
         cfg = self.cfg
         lm = self.local_mapping
+        gap = f.id - self.last_kf_frame
         idle = lm is None or lm.idle
+        if lm is not None and not lm.threaded and cfg.kf_idle_frames > 0:
+            idle = gap >= cfg.kf_idle_frames  # inline (deterministic): busy as a thread would be, by frame count
         queue = 0 if lm is None else lm.queue_len
         n_kfs = len(self.map.keyframes)
         # ORB-SLAM2 counts an RGB-D observation twice: nMinObs 3 (2 early) = 2 (1) keyframes
@@ -424,7 +427,6 @@ class Tracker:
         untracked_close = int((f.close & (f.mp < 0)).sum())
         need_close = tracked_close < cfg.kf_close_tracked and untracked_close > cfg.kf_close_untracked
         ratio = cfg.kf_ref_ratio if n_kfs >= 2 else 0.4
-        gap = f.id - self.last_kf_frame
         c1a = gap >= cfg.kf_max_frames
         c1b = gap >= cfg.kf_min_frames and (idle or gap >= cfg.kf_busy_frames)
         c1c = n_inl < 0.25 * n_ref or need_close or weak
