@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Train, export and evaluate the shipped models one after the other (one training at a time: the CPU is small).
 #   tools/train_shipped_models.sh [NAME ...]      (default: 7scenes-v1 7scenes kitti synthetic; also 7scenes-v3;
-#   7scenes (V2) and 7scenes-v3 reuse the stage 1 of a 7scenes-v1 step when there is one; TEACHER=model.onnx for
-#   a real V3 teacher, else the stand-in)
+#   7scenes (V2) and 7scenes-v3 reuse the stage 1 of a 7scenes-v1 step when there is one; 7scenes-v3 is taught by
+#   models/7scenes (train 7scenes first), or TEACHER=model.onnx TEACHER_OUTPUT=inverse_depth|depth)
 # Each step resumes: rerunning after an interruption (even kill -9) continues from runs/NAME/last.ckpt, and a
 # finished run (time budget spent) only re-exports. Logs: runs/NAME/train.log, runs/NAME/metrics.jsonl.
 # Outputs: models/NAME/{depth.onnx,pose.onnx,model.json,weights.pt,train_config.yaml,metrics.jsonl}
@@ -42,11 +42,12 @@ for name in "${names[@]}"; do
     # V3 = V1's stage 1 + a stage 2 with the V3 losses of V1's stage-2 budget (3327 iterations)
     v1_stage1 "$name"
     # V3's stage 2 at lr 1e-4 (the thesis' rate): at V1's 3e-4 its validation AbsRel rose from 0.161 to 0.213
-    # between iterations 1750 and 2000 (session 5)
+    # between iterations 1750 and 2000
     echo "[$name] stage 2 from runs/7scenes-stage1 -> models/$name ($(date -u +%H:%M:%S))"
     $PY -m pseudo_rgbd train --config "configs/train/$name.yaml" train.init=runs/7scenes-stage1 \
       train.out_dir="runs/$name-cont" train.max_minutes=0 train.max_iterations=3327 \
-      v3.teacher="${TEACHER:-standin}" optim.lr=1.0e-4 --export "models/$name" >> "runs/$name/train.log" 2>&1
+      v3.teacher="${TEACHER:-models/7scenes/depth.onnx}" v3.teacher_output="${TEACHER_OUTPUT:-depth}" \
+      optim.lr=1.0e-4 --export "models/$name" >> "runs/$name/train.log" 2>&1
     du -sh "models/$name"
     continue
   fi

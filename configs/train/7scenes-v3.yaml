@@ -2,11 +2,14 @@
 # (thesis ch. 5): model.version v3 and the section v3 (= pseudo_rgbd.learning.v3_losses.V3Config), with
 # auto-mask and per-pixel minimum (below). Keys not listed take configs/train/default.yaml.
 # Shipped models/7scenes-v3: two stages of the same budget as models/7scenes-v1 (tools/train_shipped_models.sh
-# 7scenes-v1 7scenes-v3): V1's stage 1 (configs/train/7scenes-v1.yaml, 4327 iterations, kept as runs/7scenes-stage1),
-# then this config with `train.init=runs/7scenes-stage1 train.max_iterations=3327 optim.lr=1.0e-4` (V1's
-# stage-2 iterations; lr 1e-4, the thesis' rate: at 3e-4 the stage-2 validation AbsRel rose from 0.161 to 0.213
-# after 1750 iterations). Without train.init it trains V3 from scratch at the lr below.
-# Deviations from eq. 5.13, measured with the stand-in teacher (sessions 10-11, held-out frames 800:1000:5):
+# 7scenes-v1 7scenes 7scenes-v3): V1's stage 1 (configs/train/7scenes-v1.yaml, 4327 iterations, kept as
+# runs/7scenes-stage1), then this config with `train.init=runs/7scenes-stage1 train.max_iterations=3327
+# optim.lr=1.0e-4 v3.teacher=models/7scenes/depth.onnx v3.teacher_output=depth` (V1's stage-2 iterations; lr 1e-4,
+# the thesis' rate: at 3e-4 the stage-2 validation AbsRel rose from 0.161 to 0.213 after 1750 iterations). Its
+# teacher is this project's V2 model, self-supervised on the same frames 0-799: no 7-Scenes depth enters it
+# (AbsRel 0.149 / d1 0.741 on 800:1000:5, V1 0.176, the teacher 0.125; the earlier stand-in-taught V3, which saw
+# the Kinect depth through its teacher, had 0.135). Without train.init it trains V3 from scratch at the lr below.
+# Deviations from eq. 5.13, measured with the stand-in teacher (held-out frames 800:1000:5):
 # - DRR only: the LSR normal terms are off (normal_weight 0, ern_weight 0) and V1's smoothness stays on
 #   (loss.smooth 0.1). The full thesis V3 (normal 0.1, ern 0.1, smooth 0, softplus ranking) reached AbsRel
 #   0.184 against V1's 0.180: the stand-in's per-pixel noise puts its plane normals ~70 deg off. With a real
@@ -15,7 +18,7 @@
 #   ranking loss kept stretching the depth range after ~2000 iterations (validation AbsRel 0.149 at 1750,
 #   then 0.379 held-out while the depth grew 2.3x); the hinge stops pushing pairs already ordered by 0.3 in
 #   log depth (margins 0.05 / 0.15 were worse at equal iterations, 0.6 collapsed after 1000).
-# The teacher is YOURS to supply (pseudo-rgbd ships none):
+# The teacher: a model folder's depth.onnx (v3.teacher_output=depth), or one you bring:
 #   pseudo-rgbd train --config configs/train/7scenes-v3.yaml --teacher path/to/depth_model.onnx
 # (MiDaS/DPT/LeReS-like, input NCHW RGB in [0,1]; v3.teacher_output=depth for LeReS-style depth outputs) or
 # --teacher FOLDER of per-frame maps (.npy / 16-bit .png, frame number in the name). Its map of every training

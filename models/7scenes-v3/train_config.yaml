@@ -1,6 +1,6 @@
 # training config of this model (3327 iterations)
 data:  # Where the training snippets come from and how frames are prepared.
-  kind: sequence  # sequence (any open_sequence input) | sc_depth_pl (training/<scene>/*.jpg) | synthetic | rectified (pseudo-rgbd rectify output)
+  kind: sequence  # sequence (any open_sequence input) | sc_depth_pl (training/<scene>/*.jpg) | synthetic | rectified (pseudo-rgbd rectify output) | mix (the list data.sources)
   path: $DATA/7scenes-redkitchen  # video file, image folder, 7-Scenes/TUM/KITTI folder or sc_depth_pl root; leading $DATA = shared data
   calib: null  # calibration file (--calib), needed for a plain video/image folder
   frames: "0:800"  # training frames START:STOP:STEP of the sequence (None = all)
@@ -16,6 +16,8 @@ data:  # Where the training snippets come from and how frames are prepared.
   synth_seeds: [1, 2, 3]  # synthetic: training seeds (demo uses 0)
   synth_val_seed: 100  # synthetic: seed of the validation sequence
   synth_moving: 0  # synthetic: independently moving objects in every generated sequence
+  synth_focal: []  # synthetic: fx / width of each seed in turn (cycled; [] = 0.78125)
+  sources: []  # mix: one mapping of data.* keys per source (kind, path, frames, synth_*, skip ...); width/height/static_threshold/preload are the mix's own
 augment:  # Augmentations applied identically to the 3 frames of a snippet; K follows the image.
   enabled: true  # master switch (validation never augments)
   scale_max: 1.15  # random up-scale in [1, scale_max] then random crop back to the training size
@@ -81,9 +83,10 @@ v2:  # ARN network and loss settings (config section ``v2``; thesis §4.5, weigh
   rc_detach_target: true  # treat Rot1 as ground truth (no gradient through the target)
   rc_min_rot: 0.02  # rot1 mode: L_RC is the constant rc_min_rot while mean|Rot1| <= this (rad)
   rc_random_deg: 5.0  # random mode: per-axis rotation drawn uniformly in +-this (degrees)
+  init_from_pose: false  # with train.init (weights without an ARN): start the ARN from that PoseNet
 v3:  # SC-DepthV3 settings (config section ``v3``; thesis §5.3, weights eq. 5.13).
-  teacher: standin  # pseudo-depth source: model.onnx | folder of .npy/16-bit .png | standin (tests/measurements)
-  teacher_output: inverse_depth  # what the teacher outputs: depth | inverse_depth (MiDaS/DPT-like)
+  teacher: models/7scenes/depth.onnx  # pseudo-depth source: model.onnx | folder of .npy/16-bit .png | standin (tests/measurements)
+  teacher_output: depth  # what the teacher outputs: depth | inverse_depth (MiDaS/DPT-like)
   standin_noise_length: 0.0  # teacher standin only: its noise varies over this many px at 640 wide (0 = per pixel)
   normal_weight: 0.0  # gamma: normal matching loss L_N (replaces the smoothness loss)
   rank_weight: 0.1  # delta: confident depth ranking loss L_CDR (DRR)
