@@ -209,7 +209,8 @@ def test_a_corrupt_image_in_a_folder_is_listed_and_the_run_goes_on(tmp_path, cap
         rc = main(["run", str(folder), "--out", str(out), "--no-progress", "--no-dense", "--rerun", "off"])
     assert rc == 0
     info = json.loads((out / "run.json").read_text())
-    assert [u["index"] for u in info["unreadable_frames"]] == [7] and "000007.png" in info["unreadable_frames"][0]["reason"]
+    assert [u["index"] for u in info["unreadable_frames"]] == [7]
+    assert "000007.png" in info["unreadable_frames"][0]["reason"]
     assert info["frames"] == 15 and info["input_frames"] == 16
     assert 7 not in np.rint(read_tum(out / "trajectory.tum").stamps * 30).astype(int)  # no pose invented for it
 

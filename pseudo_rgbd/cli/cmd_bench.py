@@ -221,7 +221,8 @@ def _report(args, rows: list[dict], failed: list[str], out: Path, cores: int) ->
     (out / "report.json").write_text(json.dumps(doc, indent=2) + "\n")
     head = {"t_err": "t_err (%)", "r_err": "r_err (°/100 m)", "ate": "ATE (m)", "rpe_trans": "RPE (m)",
             "rpe_rot": "RPE (°)", "fps": "frames/s"}
-    alignment = ("7-DoF" if args.depth == "net" else "6-DoF") if kitti else ("Sim(3)" if args.depth == "net" else "SE(3)")
+    net = args.depth == "net"
+    alignment = ("7-DoF" if net else "6-DoF") if kitti else ("Sim(3)" if net else "SE(3)")
     lines = [f"# bench {args.suite} (depth {args.depth}, {alignment} alignment)", "",
              f"{len(rows)} sequences, {args.jobs} at a time, {cores} core(s) each; frames {args.frames or 'all'}.", "",
              "| sequence | tracked | " + " | ".join(head[k] for k in keys) + " |",

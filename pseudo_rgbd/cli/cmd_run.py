@@ -138,7 +138,8 @@ def run(args) -> int:
         raise ConfigError(f"--rerun-url {args.rerun_url}: only used with --rerun connect (got --rerun {args.rerun})")
     live = is_live_source(args.input)
     if live:
-        for flag, bad in (("--frames", args.frames), ("--adapt", args.adapt), ("--depth sensor", args.depth == "sensor")):
+        refused = (("--frames", args.frames), ("--adapt", args.adapt), ("--depth sensor", args.depth == "sensor"))
+        for flag, bad in refused:
             if bad:
                 raise ConfigError(f"{args.input}: {flag} needs a file or folder (a live camera or stream has no "
                                   "frame list to select from, adapt on, or sensor depth)")
@@ -155,8 +156,8 @@ def run(args) -> int:
         print(f"warning: no calibration: guessed from --fov {args.fov:g} (fx = fy = {seq.camera.fx:.1f} px, "
               "centred); run `pseudo-rgbd calibrate` for an accurate one", file=sys.stderr)
     elif args.fov is not None:
-        raise ConfigError(f"--fov {args.fov:g}: {args.input} has a calibration ({'--calib' if args.calib else 'its own'}); "
-                          "--fov is for inputs without one")
+        own = "--calib" if args.calib else "its own"
+        raise ConfigError(f"--fov {args.fov:g}: {args.input} has a calibration ({own}); --fov is for inputs without one")
     kitti = _is_kitti(seq)
     cfg_path = Path(args.config) if args.config else default_config_path("kitti" if kitti else "tum")
     cfg, loop_cfg = load_configs(cfg_path, args.set, args.loop_config)
@@ -215,7 +216,7 @@ def run(args) -> int:
         print(f"warning: model folder {model_dir} has no pose network (pose.onnx): each frame starts from "
               "constant-velocity motion", file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
-    indices = None if live else getattr(seq, "indices", None)  # source index of each selected frame (ground-truth association)
+    indices = None if live else getattr(seq, "indices", None)  # each selected frame's source index (ground truth)
     if args.realtime and not live:
         seq = RealtimeSequence(seq)
     system = System(seq.camera, cfg, depth, motion, total_frames=None if live else len(seq), loop_cfg=loop_cfg,

@@ -13,7 +13,8 @@ import sys
 
 from ..errors import PseudoRGBDError
 
-COMMANDS = ["run", "demo", "train", "adapt", "export", "depth", "eval", "synth", "vocab", "rectify", "map", "bench", "calibrate"]
+COMMANDS = ["run", "demo", "train", "adapt", "export", "depth", "eval", "synth", "vocab", "rectify", "map", "bench",
+            "calibrate"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -142,7 +142,8 @@ def _cpu_s() -> float:
     return float(r.ru_utime + r.ru_stime)
 
 
-def _serve(inbox, outbox, cfg: DenseConfig, camera: Camera, mode: str = "thread", parent_pid: int | None = None) -> None:
+def _serve(inbox, outbox, cfg: DenseConfig, camera: Camera, mode: str = "thread",
+           parent_pid: int | None = None) -> None:
     """Worker loop (thread or child process of ``parent_pid``): consume messages until 'finish' or 'stop'."""
     failed: str | None = None
     if mode == "process":

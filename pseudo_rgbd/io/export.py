@@ -2,8 +2,8 @@
 text model, a nerfstudio ``transforms.json``, or a coloured PLY of the map points.
 
 The keyframes are exported: their poses from keyframes.tum (T_wc, the map's units: metres with sensor depth, the
-network's units otherwise), their images re-read from the run's input (run.json ``input``, ``frame_selection``, ``calib``)
-and matched by timestamp, the camera from run.json ``camera`` (the input's native calibration). COLMAP gets
+network's units otherwise), their images re-read from the run's input (run.json ``input``, ``frame_selection``,
+``calib``) and matched by timestamp, the camera from run.json ``camera`` (the input's native calibration). COLMAP gets
 world-to-camera poses (qw qx qy qz tx ty tz) and map points without tracks; nerfstudio gets camera-to-world
 matrices in its OpenGL camera axes (x right, y up, z backwards).
 """

@@ -47,7 +47,8 @@ class LocalMapping:
 
             self._pool = BAWorker()
         # queued keyframes are processed together, with one BA
-        self._worker = QueueWorker("local-mapping", self._process_batch, self.threaded and cfg.local_mapping, batch=True)
+        self._worker = QueueWorker("local-mapping", self._process_batch, self.threaded and cfg.local_mapping,
+                                   batch=True)
 
     # ---------------------------------------------------------------------------------- interface
     @property
