@@ -9,6 +9,7 @@ import pseudo_rgbd.synth as synth
 from pseudo_rgbd.cli.main import main
 from pseudo_rgbd.eval.ate import ate
 from pseudo_rgbd.io.trajectory import read_kitti
+from pseudo_rgbd.paths import MODELS_DIR
 from pseudo_rgbd.synth.writer import write_tum_folder
 
 
@@ -42,3 +43,18 @@ def test_bench_tum_runs_folders_in_parallel_with_sensor_depth(tmp_path):
     assert [r["name"] for r in rep["rows"]] == ["room0", "room1"] and rep["jobs"] == 2
     assert all(r["align"] == "se3" and r["ate"] < 0.02 and r["tracked"] == 40 for r in rep["rows"])
     assert rep["mean"]["ate"] == pytest.approx(sum(r["ate"] for r in rep["rows"]) / 2)
+
+
+def test_bench_kitti_on_a_generated_kitti_layout_street(tmp_path):
+    """The generator's KITTI layout (synth street --format kitti) runs through bench kitti end to end; a generated
+    sequence named 00 gets no published KITTI 00 rows beside it."""
+    root = tmp_path / "kitti"
+    assert main(["synth", "street", "--format", "kitti", "--out", str(root), "--frames", "120", "--size", "416x128",
+                 "--seq", "3"]) == 0
+    assert (root / "sequences" / "03" / "image_0" / "000119.png").is_file() and (root / "poses" / "03.txt").is_file()
+    out = tmp_path / "bench"
+    assert main(["bench", "kitti", "--root", str(root), "--model", str(MODELS_DIR / "kitti"), "--out", str(out)]) == 0
+    row = json.loads((out / "report.json").read_text())["rows"][0]
+    assert row["name"] == "03" and row["frames"] == 120 and row["published"] == []
+    assert row["segments"] > 0 and row["t_err"] is not None  # 120 m of road: a complete 100 m segment
+    assert row["ate"] < 5.0  # metres over 120 m (measured 1.65 m with models/kitti at 416x128)

@@ -39,6 +39,10 @@ PUBLISHED_KITTI = {
            ("Pseudo-RGBD SLAM (Pose CNN)", 4.32, 2.34, 7.99, "thesis Table 3.4"),
            ("SC-Depth", 7.79, 4.90, 12.00, "thesis Table 3.4")],
 }
+# frames of each official KITTI odometry sequence: published rows are shown only beside a ground truth of this length
+# (a generated sequence named 00 is not KITTI 00)
+KITTI_FRAMES = {"00": 4541, "01": 1101, "02": 4661, "03": 801, "04": 271, "05": 2761, "06": 1101, "07": 1101,
+                "08": 4071, "09": 1591, "10": 1201}
 PUBLISHED_TRAJECTORIES = (("ORB-SLAM2 stereo", "orbslam2-stereo-kitti", "6dof"),
                           ("DF-VO stereo", "dfvo-stereo-kitti", "6dof"))  # trajectories/FOLDER/NN.txt
 
@@ -161,7 +165,10 @@ def _kitti_row(args, item: Item, out: Path) -> dict:
     gt = read_kitti(item.gt)
     r = evaluate_kitti(gt, read_kitti(res_path), align=align)
     row = {"name": item.name, "align": align, **r.to_dict(), "results": str(res_path)}
-    published = []
+    published: list[dict] = []
+    row["published"] = published
+    if len(gt) != KITTI_FRAMES.get(item.name):
+        return row  # not the official sequence of that number
     frames = set(near.tolist())
     for method, t, rr, a, src in PUBLISHED_KITTI.get(item.name, []):
         published.append({"method": method, "t_err": t, "r_err": rr, "ate": a, "source": src, "frames": "all"})
@@ -178,7 +185,6 @@ def _kitti_row(args, item: Item, out: Path) -> dict:
                                   "source": f"trajectories/{folder}/{item.name}.txt, evaluated here on the same "
                                             f"frames, {al}",
                                   "frames": "same"})
-    row["published"] = published
     return row
 
 

@@ -6,6 +6,9 @@ depth.txt, groundtruth.txt (``t tx ty tz qx qy qz qw``), cam.yaml (plain YAML, w
 depth_factor defaults to 5000 (TUM) for the room and 256 for the street (5000 would cap depth
 at 13.1 m); depths beyond 65535/depth_factor are written as 0.
 Video folder: video.mp4 (mp4v), cam.yaml, groundtruth.txt. Stamps are i / fps (6 decimals).
+KITTI odometry layout (``write_kitti_layout``): ROOT/sequences/NN/image_0/%06d.png (grey), calib.txt (P0..P3: a
+stereo pair of KITTI_BASELINE m), times.txt, and ROOT/poses/NN.txt (T_wc relative to the first frame), as
+`bench kitti` and the KITTI reader take them.
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ def _write_groundtruth(seq: "SynthSequence", path: Path) -> None:
 
 
 FORMATS = ("tum", "video", "both")
+KITTI_BASELINE = 0.54  # m, the KITTI stereo rig's (P1, P3 of calib.txt)
 
 
 def _tum_frames(seq: "SynthSequence", out: Path | None, factor: float, progress: bool, what: str):
@@ -125,3 +129,34 @@ def write_video(seq: "SynthSequence", out_dir: str | Path, progress: bool = True
     """
     write_sequence(seq, out_dir, "video", progress=progress)
     return Path(out_dir) / "video.mp4"
+
+
+def write_kitti_layout(seq: "SynthSequence", root: str | Path, name: str = "00", progress: bool = True) -> Path:
+    """Write the (selected frames of the) sequence as KITTI odometry sequence ``name`` under root (module
+    docstring); returns root/sequences/name."""
+    import cv2
+
+    from ..io.trajectory import write_kitti
+
+    seq_dir = Path(root) / "sequences" / name
+    (seq_dir / "image_0").mkdir(parents=True, exist_ok=True)
+    c = seq.camera
+    K = np.array([[c.fx, 0.0, c.cx], [0.0, c.fy, c.cy], [0.0, 0.0, 1.0]])
+    rows = []
+    for k, tx in enumerate((0.0, -c.fx * KITTI_BASELINE, 0.0, -c.fx * KITTI_BASELINE)):
+        P = np.c_[K, [tx, 0.0, 0.0]]
+        rows.append(f"P{k}: " + " ".join(f"{v:.12e}" for v in P.reshape(-1)))
+    (seq_dir / "calib.txt").write_text("\n".join(rows) + "\n")
+    stamps = []
+    for k, f in enumerate(tqdm(seq, total=len(seq), desc=f"synth {seq.kind} -> {seq_dir}", unit="frame",
+                               disable=not progress)):
+        gray = cv2.cvtColor(f.image, cv2.COLOR_RGB2GRAY)
+        if not cv2.imwrite(str(seq_dir / "image_0" / f"{k:06d}.png"), gray):
+            raise SequenceError(f"{seq_dir / 'image_0'}: cannot write frame {k}")
+        stamps.append(_stamp(seq, f.index))
+    (seq_dir / "times.txt").write_text("".join(f"{t:.6e}\n" for t in stamps))
+    gt = seq.gt_poses()
+    rel = np.linalg.inv(gt[0]) @ gt  # KITTI: poses of camera 0 in the first frame's coordinates
+    write_kitti(Path(root) / "poses" / f"{name}.txt", Trajectory(np.arange(len(rel), dtype=np.float64), rel))
+    return seq_dir
+
