@@ -76,3 +76,38 @@ def test_default_model_by_input_kind(video, sevenscenes_dir, kitti_dir):
     assert default_model_dir(open_sequence(str(sevenscenes_dir), "0:2")) == MODELS_DIR / "7scenes"
     assert default_model_dir(open_sequence(str(kitti_dir / "sequences" / "07"), "0:2")) == \
         MODELS_DIR / "kitti"
+
+
+def test_kill_9_during_adapt_resumes_and_stays_within_the_budget(video, tmp_path):
+    """A run killed with SIGKILL while adapting: the same command again resumes from the adaptation's checkpoint
+    (the iteration counter goes on) and trains no longer than the budget summed over both starts."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from pseudo_rgbd.learning.checkpoint import load_checkpoint
+
+    out = tmp_path / "run"
+    budget_min = 1.0
+    cmd = [sys.executable, "-m", "pseudo_rgbd", "run", str(video / "video.mp4"), "--calib", str(video / "cam.yaml"),
+           "--model", str(MODELS_DIR / "synthetic"), "--out", str(out), "--no-progress", "--no-dense", "--rerun",
+           "off", "--no-loop", "--adapt", str(budget_min)]
+    p = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t0 = time.monotonic()
+    ckpts = []
+    while not ckpts and time.monotonic() - t0 < 120 and p.poll() is None:
+        time.sleep(0.2)
+        ckpts = list(out.glob("adapt_work-*/last.ckpt"))
+    assert ckpts, "no adaptation checkpoint within 120 s"
+    time.sleep(0.5)
+    os.killpg(p.pid, signal.SIGKILL)
+    p.wait(timeout=10)
+    assert not (out / "adapted_model" / "adapt.json").exists()  # an interrupted adaptation is not recorded as done
+    killed_at = load_checkpoint(ckpts[0])["iteration"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rec = json.loads((out / "adapted_model" / "adapt.json").read_text())
+    assert rec["iterations"] > killed_at >= 100 and rec["stop_reason"] == "max_minutes"
+    assert rec["train_s"] <= budget_min * 60 + 5  # training seconds over both starts (elapsed kept in the checkpoint)
