@@ -95,3 +95,12 @@ def test_export_names_what_is_missing(tmp_path, run_dir, capsys):
     (bad / "run.json").write_text(json.dumps(info))
     assert main(["map", "export", str(bad), "--format", "colmap", "--out", str(tmp_path / "y")]) == 1
     assert "run.json: field 'camera'" in capsys.readouterr().err
+
+
+def test_map_info_summarises_the_run(run_dir, capsys):
+    assert main(["map", "info", str(run_dir)]) == 0
+    out = capsys.readouterr().out
+    info = json.loads((run_dir / "run.json").read_text())
+    assert f"{info['frames']} frames ({info['tracked']} tracked), {info['keyframes']} keyframes" in out
+    assert f"{info['map_points']} map points" in out and "keyframe path" in out and " m;" in out
+

@@ -149,3 +149,12 @@ def test_deterministic_runs_give_the_same_trajectory_bit_for_bit(tmp_path, monke
         info = json.loads((out / "run.json").read_text())
         assert info["slam_config"]["local_mapping_thread"] is False and info["slam_config"]["kf_idle_frames"] == 8
     assert texts[0] == texts[1] and info["tracked"] == 60
+
+
+def test_the_preset_follows_the_input_or_the_preset_flag(room, tmp_path, monkeypatch):
+    _patch(monkeypatch, room)
+    for preset, cfg in (("auto", "tum.yaml"), ("driving", "kitti.yaml"), ("indoor", "tum.yaml")):
+        out = tmp_path / preset
+        assert main(["run", "synthetic-room", "--depth", "sensor", "--preset", preset, "--out", str(out),
+                     "--no-progress", "--no-dense", "--rerun", "off", "--frames", "0:5"]) == 0
+        assert json.loads((out / "run.json").read_text())["config"].endswith(cfg), preset

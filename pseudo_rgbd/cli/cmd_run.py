@@ -36,6 +36,10 @@ def register(subparsers) -> None:
                    help="depth source: the depth network (pseudo-RGBD, default) or the sequence's depth maps")
     p.add_argument("--out", default="out/run", help="output folder (default out/run)")
     p.add_argument("--frames", default=None, metavar="A:B:C", help="frame selection START:STOP:STEP")
+    p.add_argument("--preset", choices=("auto", "indoor", "driving"), default="auto",
+                   help="indoor (configs/slam/tum.yaml, dense map to 4 m) or driving (configs/slam/kitti.yaml, dense "
+                        "map to 30 m); auto (default): driving for KITTI sequences, indoor for everything else, so "
+                        "a dashcam video needs --preset driving")
     p.add_argument("--config", default=None, help="SLAM config YAML (default configs/slam/kitti.yaml for KITTI, "
                                                    "else configs/slam/tum.yaml)")
     p.add_argument("--motion", choices=("pose_net", "constant_velocity"), default=None,
@@ -158,7 +162,7 @@ def run(args) -> int:
     elif args.fov is not None:
         own = "--calib" if args.calib else "its own"
         raise ConfigError(f"--fov {args.fov:g}: {args.input} has a calibration ({own}); --fov is for inputs without one")
-    kitti = _is_kitti(seq)
+    kitti = _is_kitti(seq) if args.preset == "auto" else args.preset == "driving"  # the driving preset
     cfg_path = Path(args.config) if args.config else default_config_path("kitti" if kitti else "tum")
     cfg, loop_cfg = load_configs(cfg_path, args.set, args.loop_config)
     if args.deterministic:
