@@ -158,3 +158,17 @@ def test_the_preset_follows_the_input_or_the_preset_flag(room, tmp_path, monkeyp
         assert main(["run", "synthetic-room", "--depth", "sensor", "--preset", preset, "--out", str(out),
                      "--no-progress", "--no-dense", "--rerun", "off", "--frames", "0:5"]) == 0
         assert json.loads((out / "run.json").read_text())["config"].endswith(cfg), preset
+
+
+def test_pose_jumps_flags_single_frame_jumps_and_not_a_camera_at_rest():
+    from pseudo_rgbd.slam.system import pose_jumps
+
+    n = 120
+    P = np.tile(np.eye(4), (n, 1, 1))
+    x = np.cumsum(np.where((np.arange(n) // 30) % 2 == 0, 0.02, 0.001))  # moving, resting, moving, resting
+    P[:, 0, 3] = x
+    assert pose_jumps(P, 3.0, 15) == []
+    Q = P.copy()
+    Q[50, 1, 3] += 0.15  # one frame off the path and back (as the demo's frame 253)
+    Q[80:, 2, 3] += 0.2  # a jump that stays
+    assert pose_jumps(Q, 3.0, 15) == [50, 51, 80]

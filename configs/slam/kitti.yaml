@@ -68,6 +68,9 @@ reloc_depth_rescale: true
 depth_weight: false
 depth_weight_min_points: 20 # matches with depth needed to judge a frame's depth
 depth_agree_tol: 0.15      # relative depth error beyond which (and beyond 3 spreads) an observation is 2D only
+jump_factor: 3.0           # run.json pose_jumps: frames whose step from the previous one (final poses) exceeds this x
+                           # the median step of the jump_window frames around it (and 0.5 x the run's median step)
+jump_window: 15            # ... frames on each side
 depth_noise_min: 0.01      # floor of the measured spread (log depth) in the uR weights
 local_kf_neighbors: 10     # covisible neighbours added per local keyframe
 max_local_keyframes: 40    # size of the local map of tracking (keyframes)

@@ -53,6 +53,8 @@ class SlamConfig:
     reloc_depth_rescale: bool = True  # network depth: a relocalised frame's depth is scaled to the map (median ratio at its inliers), and later frames by the same gain (off for sensor depth)
     depth_weight: bool = True  # network depth: weight each uR row by the frame's measured depth disagreement with the map (off for sensor depth)
     depth_weight_min_points: int = 20  # ... matches with depth needed to judge a frame's depth
+    jump_factor: float = 3.0  # a frame's step above this x its neighbourhood's median step is listed as a jump
+    jump_window: int = 15  # ... the neighbourhood: this many frames on each side
     depth_agree_tol: float = 0.15  # an observation's depth off its map point by more than this (and 3 spreads) is 2D only
     depth_noise_min: float = 0.01  # floor of the measured depth spread (log) that weights the uR rows
     local_kf_neighbors: int = 10  # covisible neighbours added per local keyframe
@@ -155,6 +157,7 @@ _VALID = {
     "min_matches_last": (_at_least(0), "a count >= 0"), "min_inliers": (_at_least(0), "a count >= 0"),
     "view_cos_min": (_within(-1, 1), "a cosine in [-1, 1]"),
     "depth_weight_min_points": (_at_least(3), "at least 3 matches"), "depth_agree_tol": (_above(0), "a positive ratio"),
+    "jump_factor": (_above(1), "a factor above 1"), "jump_window": (_at_least(1), "at least 1 frame"),
     "depth_noise_min": (_above(0), "a positive spread"),
     "local_kf_neighbors": (_at_least(0), "a count >= 0"), "max_local_keyframes": (_at_least(1), "at least 1 keyframe"),
     "kf_ref_ratio": (_within(0, 1), "a ratio in [0, 1]"), "kf_weak_ratio": (_within(0, 1), "a ratio in [0, 1]"),

@@ -70,6 +70,7 @@ def run_summary(res: SlamResult, extra: dict | None = None) -> dict:
         "input_frames": int(res.n_input_frames),
         "frames_without_pose": {"count": 0, "reason": None},
         "frames_without_depth": [int(i) for i in res.frames_without_depth],
+        "pose_jumps": [int(i) for i in res.pose_jumps],
         "unreadable_frames": [],
         "dropped_frames": [],
         "latency_ms": res.latency_ms,
@@ -119,7 +120,8 @@ def timing_table(summary: dict) -> str:
     """Per-stage timing summary printed at the end of a run."""
     t = summary["timing_ms"]
     lines = [f"frames {summary['frames']}  tracked {summary['tracked']}  lost {len(summary['lost_frames'])}  "
-             f"keyframes {summary['keyframes']}  map points {summary['map_points']}",
+             f"pose jumps {len(summary.get('pose_jumps') or [])}  keyframes {summary['keyframes']}  "
+             f"map points {summary['map_points']}",
              f"wall {summary['wall_s']:.1f} s  ({summary['fps']:.1f} frames/s)",
              "mean ms per frame: " + "  ".join(f"{k} {t[k]:.1f}" for k in TIMING_KEYS)]
     lat = summary.get("latency_ms")

@@ -102,6 +102,7 @@ class SlamResult:
     errors: list[str] = field(default_factory=list)  # one line per failure (the first one stopped the run)
     frames_without_depth: list[int] = field(default_factory=list)  # source indices tracked without usable depth
     latency_ms: dict | None = None  # {median, p95, max, n}: frame read -> pose available (System.latencies)
+    pose_jumps: list[int] = field(default_factory=list)  # source indices of frames that jump from the previous one
 
 
 @dataclass
@@ -455,6 +456,7 @@ class System:
             n_input_frames=self.total_frames if self.total_frames is not None else len(self.records),
             interrupted=interrupted,
             frames_without_depth=sorted(self.frames_without_depth),
+            pose_jumps=[int(self.records[i].index) for i in pose_jumps(poses, self.cfg.jump_factor, self.cfg.jump_window)],
             latency_ms=_latency_summary(self.latencies),
             stats={"ba_runs": self.local_mapping.n_ba, "global_ba_runs": self.local_mapping.n_global_ba,
                    "global_ba_s": round(self.local_mapping.global_ba_s, 3), "kf_culled": self.local_mapping.n_kf_culled,
@@ -491,6 +493,23 @@ class System:
 
 def _observer_name(o) -> str:
     return getattr(o, "name", None) or type(o).__name__
+
+
+def pose_jumps(poses: np.ndarray, factor: float, window: int) -> list[int]:
+    """Rows i of (N,4,4) poses whose step from row i-1 exceeds ``factor`` x the median step of the ``window``
+    rows on each side (and factor x half the whole run's median step, so a camera at rest does not make every
+    small step a jump): single-frame jumps of the estimate that the tracker did not flag."""
+    if len(poses) < 3:
+        return []
+    steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)  # steps[i - 1]: row i-1 -> i
+    floor = 0.5 * float(np.median(steps))
+    out = []
+    for k, s in enumerate(steps):
+        lo, hi = max(0, k - window), min(len(steps), k + window + 1)
+        around = np.r_[steps[lo:k], steps[k + 1:hi]]
+        if len(around) and s > factor * max(float(np.median(around)), floor) and s > 0:
+            out.append(k + 1)
+    return out
 
 
 def _latency_summary(latencies: list[float]) -> dict | None:
