@@ -147,7 +147,7 @@ def test_deterministic_runs_give_the_same_trajectory_bit_for_bit(tmp_path, monke
                      "--rerun", "off"]) == 0
         texts.append((out / "trajectory.tum").read_text())
         info = json.loads((out / "run.json").read_text())
-        assert info["slam_config"]["local_mapping_thread"] is False and info["slam_config"]["kf_idle_frames"] == 8
+        assert info["slam_config"]["local_mapping_thread"] is False and info["slam_config"]["kf_idle_frames"] == 12
     assert texts[0] == texts[1] and info["tracked"] == 60
 
 

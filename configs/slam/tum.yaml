@@ -79,7 +79,7 @@ kf_close_untracked: 70     # ... and more than this many close points could be a
 kf_min_frames: 0           # min frames between keyframes (when local mapping is idle)
 kf_busy_frames: 1000       # ... or this many while local mapping is busy (BA is not interruptible; 1000 = off, ORB-SLAM2)
 kf_idle_frames: 0          # inline local mapping counts as busy this many frames after each keyframe, as its thread
-                           # would be (run --deterministic: 8; 0 = always idle: keyframes may come every frame)
+                           # would be (run --deterministic: 12; 0 = always idle: keyframes may come every frame)
 kf_max_frames: 30          # max frames between keyframes (ORB-SLAM2: fps)
 kf_min_new_points: 100     # new points per keyframe: all close depths, at least this many closest
 

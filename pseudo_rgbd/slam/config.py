@@ -108,9 +108,10 @@ class SlamConfig:
         return dataclasses.asdict(self)
 
 # run --deterministic: inline local mapping and loop closing (the same trajectory bit for bit on every run) counting
-# as busy this many frames after each keyframe (kf_idle_frames, when the config leaves it 0). 8 measured on 7-Scenes
-# 0-299 (models/7scenes): 34 keyframes against 23 threaded, 13.2 against 16.3 frames/s, ATE 0.028 against 0.030 m.
-DETERMINISTIC_IDLE_FRAMES = 8
+# as busy this many frames after each keyframe (kf_idle_frames, when the config leaves it 0). Measured on 7-Scenes
+# 0-999 (models/7scenes, quiet): 12 -> 61 keyframes, 26.1-26.2 frames/s, ATE 0.0592 m; 8 -> 100 keyframes, 10.0-13.5
+# frames/s, 0.0529 m; threaded (the default) 60-68 keyframes, 23.3-28.9 frames/s, 0.046-0.066 m.
+DETERMINISTIC_IDLE_FRAMES = 12
 
 
 def deterministic(cfg: "SlamConfig") -> "SlamConfig":
