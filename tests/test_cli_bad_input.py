@@ -8,6 +8,8 @@ import json
 import numpy as np
 import pytest
 
+from _room_video import room_video
+
 from pseudo_rgbd.cli.main import main
 from pseudo_rgbd.errors import ConfigError, TrajectoryError
 from pseudo_rgbd.eval.kitti_odometry import evaluate_kitti
@@ -19,9 +21,7 @@ from pseudo_rgbd.slam.config import SlamConfig
 @pytest.fixture(scope="module")
 def video(tmp_path_factory):
     """A 12-frame synthetic room video with its cam.yaml and exact groundtruth.txt."""
-    out = tmp_path_factory.mktemp("room")
-    assert main(["synth", "room", "--out", str(out), "--frames", "12", "--format", "video"]) == 0
-    return out
+    return room_video(tmp_path_factory, 12)
 
 
 def _run(video, tmp_path, *extra):

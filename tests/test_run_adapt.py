@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import pytest
+from _room_video import room_video
 
 from pseudo_rgbd.api import GENERAL_MODEL, default_model_dir
 from pseudo_rgbd.cli.main import main
@@ -16,9 +17,7 @@ from pseudo_rgbd.paths import MODELS_DIR
 @pytest.fixture(scope="module")
 def video(tmp_path_factory):
     """A 16-frame synthetic room video (320x240) with its cam.yaml."""
-    out = tmp_path_factory.mktemp("room")
-    assert main(["synth", "room", "--out", str(out), "--frames", "16", "--format", "video"]) == 0
-    return out
+    return room_video(tmp_path_factory, 16)
 
 
 def _run(video, out, *extra):

@@ -84,13 +84,18 @@ class Tracker:
                           ur_sigma=None if f.ur_sigma is None else f.ur_sigma[sel])
         return r.T_cw, r.inlier
 
-    def _depth_log_ratios(self, f: Frame, T_wc: np.ndarray, idx: np.ndarray, Xw: np.ndarray) -> np.ndarray:
-        """log(z of map point / f's depth) at keypoints idx matched to world points Xw, with f at T_wc (NaN where
-        either is missing): 0 where the frame's depth agrees with the map."""
+    @staticmethod
+    def _map_and_frame_depth(f: Frame, T_wc: np.ndarray, idx: np.ndarray, Xw: np.ndarray):
+        """(z of the world points Xw in camera f at T_wc, f's depth at keypoints idx, both valid) per match."""
         T_cw = inv_T(T_wc)
         z = Xw @ T_cw[2, :3] + T_cw[2, 3]
         d = f.depth_kp[idx]
-        ok = (d > 0) & (z > 0)
+        return z, d, (d > 0) & (z > 0)
+
+    def _depth_log_ratios(self, f: Frame, T_wc: np.ndarray, idx: np.ndarray, Xw: np.ndarray) -> np.ndarray:
+        """log(z of map point / f's depth) at keypoints idx matched to world points Xw, with f at T_wc (NaN where
+        either is missing): 0 where the frame's depth agrees with the map."""
+        z, d, ok = self._map_and_frame_depth(f, T_wc, idx, Xw)
         return np.where(ok, np.log(np.where(ok, z, 1.0) / np.where(ok, d, 1.0)), np.nan)
 
     def _check_depth(self, f: Frame, Xw_match: np.ndarray, sel: np.ndarray) -> None:
@@ -173,10 +178,7 @@ class Tracker:
     def _map_depth_ratio(f: Frame, T_wc: np.ndarray, kp_idx: np.ndarray, Xw: np.ndarray, min_points: int = 10) -> float:
         """Median of (z of the map point in camera f) / (f's depth) over the keypoints kp_idx matched to world
         points Xw at pose T_wc: the factor that brings f's depth to the map's scale (1 with < min_points)."""
-        d = f.depth_kp[kp_idx]
-        T_cw = inv_T(T_wc)
-        z = Xw @ T_cw[2, :3] + T_cw[2, 3]
-        ok = (d > 0) & (z > 0)
+        z, d, ok = Tracker._map_and_frame_depth(f, T_wc, kp_idx, Xw)
         return float(np.median(z[ok] / d[ok])) if ok.sum() >= min_points else 1.0
 
     # ----------------------------------------------------------------------------------------- init

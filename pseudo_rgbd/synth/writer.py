@@ -141,7 +141,7 @@ def write_kitti_layout(seq: "SynthSequence", root: str | Path, name: str = "00",
     seq_dir = Path(root) / "sequences" / name
     (seq_dir / "image_0").mkdir(parents=True, exist_ok=True)
     c = seq.camera
-    K = np.array([[c.fx, 0.0, c.cx], [0.0, c.fy, c.cy], [0.0, 0.0, 1.0]])
+    K = c.K
     rows = []
     for k, tx in enumerate((0.0, -c.fx * KITTI_BASELINE, 0.0, -c.fx * KITTI_BASELINE)):
         P = np.c_[K, [tx, 0.0, 0.0]]
