@@ -20,6 +20,7 @@ data:  # Where the training snippets come from and how frames are prepared.
   synth_val_seed: 100  # synthetic: seed of the validation sequence
   synth_moving: 0  # synthetic: independently moving objects in every generated sequence
   synth_focal: []  # synthetic: fx / width of each seed in turn (cycled; [] = 0.78125)
+  depth_supervision: false  # supervise the depth of training targets with the source's exact depth (synthetic data; scale-invariant log loss, weight train.depth_sup_weight; not SC-Depth)
   sources: []  # mix: one mapping of data.* keys per source (kind, path, frames, synth_*, skip ...); width/height/static_threshold/preload are the mix's own
 augment:  # Augmentations applied identically to the 3 frames of a snippet; K follows the image.
   enabled: true  # master switch (validation never augments)
@@ -69,6 +70,8 @@ train:  # Loop length, budgets, logging, checkpointing, reproducibility.
   max_bad_steps: 20  # this many NaN/Inf losses or gradients in a row stop training with an error
   pose_source: net  # net (SC-Depth, self-supervised) | gt: warp with the data's exact poses and train the pose net on them (not SC-Depth; see learning/pose_supervision.py)
   pose_sup_weight: 1.0  # weight of the L1 pose loss when pose_source is gt
+  depth_sup_weight: 1.0  # weight of the scale-invariant log depth loss on data.depth_supervision sources
+  depth_sup_lambda: 0.85  # its variance share (Eigen et al. 2014): 1 = fully scale-invariant, 0 = plain log L2
 val:  # Validation on held-out snippets: photometric loss, and depth metrics where GT depth exists.
   max_snippets: 40  # evenly sub-sample the validation snippets to at most this many
   min_depth: 0.1  # depth metrics: ignore GT below this (metres)

@@ -1,17 +1,16 @@
-# A candidate for models/general, the default model for inputs that are not a dataset with a model of its own
-# (videos, image folders, TUM folders). NOT SHIPPED: after 3673 iterations (75 min, 1 thread) it tracked the
-# synthetic fast-rotation handheld (seed 0) worse than models/7scenes (rotation RPE 0.374 against 0.212 deg/frame,
-# ATE Sim(3) 0.036 against 0.024 m) and KITTI 07 0-159 too (143/160 tracked, 11.7 m against 128/160, 5.4 m);
-# validation AbsRel on the synthetic seeds 100-102 went only from 0.456 to 0.431. The recipe stays for the next
-# attempt (longer training, the synthetic depth as supervision, the init model's input size).
-# SC-DepthV2 (self-supervised) fine-tuned from the models/7scenes weights on a mix of
-# real and synthetic video, leave-KITTI-out: no KITTI frame is used, so its KITTI 07 row measures a scene it
-# never saw (KITTI folders keep models/kitti). Held out as well: every synthetic seed below 10 (the benchmarks'
-# room / handheld / street rows and the demo use seeds 0-3) and 7-Scenes frames 800-999.
-#   pseudo-rgbd train --config configs/train/general.yaml --export runs/general-export   (resumes from train.out_dir)
+# models/general, the default model for inputs that are not a dataset with a model of its own (videos, image
+# folders, TUM folders). SC-DepthV2 (self-supervised) fine-tuned from the models/7scenes weights on a mix of real
+# and synthetic video, with the exact depth of the synthetic sources as extra supervision (data.depth_supervision:
+# a scale-invariant log loss, learning/depth_supervision.py; not SC-Depth). Leave-KITTI-out: no KITTI frame is
+# used, so its KITTI 07 row measures a scene it never saw (KITTI folders keep models/kitti). Held out as well:
+# every synthetic seed below 10 (the benchmarks' room / handheld / street rows and the demo use seeds 0-3) and
+# 7-Scenes frames 800-999. No real depth is used (7-Scenes stays self-supervised).
+#   pseudo-rgbd train --config configs/train/general.yaml --export models/general   (resumes from train.out_dir)
 # Camera robustness: the synthetic sources cycle through focal lengths 0.55-1.2 x width (fx 106-230 px at the
 # training width) and the scale-crop augmentation goes to 1.5 x (default 1.15), so the network sees a wider
 # range of focal lengths than one dataset has.
+# (A first attempt without depth supervision, 3673 iterations in 75 min, tracked the synthetic handheld and
+# KITTI 07 worse than models/7scenes; its validation AbsRel on seeds 100-102 went only from 0.456 to 0.431.)
 # Keys not listed take configs/train/default.yaml.
 data:
   kind: mix  # the sources below, every frame resized to width x height (K scaled)
@@ -20,12 +19,12 @@ data:
   static_threshold: 1.0  # drop snippets with (nearly) no image change
   sources:  # one mapping of data.* keys per source (see pseudo_rgbd/learning/data.py, kind mix)
     - {kind: sequence, path: $DATA/7scenes-redkitchen, frames: "0:800", skip: 8}  # real handheld Kinect video
-    - {kind: synthetic, synth_kind: room, synth_frames: 150, synth_seeds: [11, 12, 13, 14, 15, 16], skip: 2,
-       synth_val_seed: 100, synth_focal: [0.55, 0.78125, 1.0, 1.2]}  # handheld room loops; seed 100 validates
-    - {kind: synthetic, synth_kind: handheld, synth_frames: 150, synth_seeds: [21, 22], skip: 4,
-       synth_val_seed: 101, synth_focal: [0.7, 1.0]}  # fast pan / tilt / roll, little translation
-    - {kind: synthetic, synth_kind: street, synth_frames: 100, synth_seeds: [31, 32, 33], skip: 1,
-       synth_val_seed: 102, synth_focal: [0.6, 0.9, 1.2]}  # driving, 1 m per frame
+    - {kind: synthetic, synth_kind: room, synth_frames: 120, synth_seeds: [11, 12, 13, 14, 15, 16, 17, 18], skip: 2,
+       synth_val_seed: 100, synth_focal: [0.55, 0.78125, 1.0, 1.2], depth_supervision: true}  # handheld room loops
+    - {kind: synthetic, synth_kind: handheld, synth_frames: 100, synth_seeds: [21, 22, 23, 24, 25, 26], skip: 4,
+       synth_val_seed: 101, synth_focal: [0.7, 1.0, 0.55], depth_supervision: true}  # fast pan / tilt / roll
+    - {kind: synthetic, synth_kind: street, synth_frames: 100, synth_seeds: [31, 32, 33, 34, 35, 36], skip: 1,
+       synth_val_seed: 102, synth_focal: [0.6, 0.9, 1.2], depth_supervision: true}  # driving, 1 m per frame
 augment:
   enabled: true  # scale-crop, flip, colour jitter with K in step
   scale_max: 1.5  # wider than the default 1.15: up to 1.5 x the focal length of the source
@@ -48,9 +47,9 @@ optim:
   lr: 1.0e-4  # fine-tuning (thesis 1e-4)
   batch_size: 4  # snippets per iteration
 train:
-  out_dir: runs/general  # checkpoints + metrics.jsonl + previews (git-ignored)
+  out_dir: runs/general-sup  # checkpoints + metrics.jsonl + previews (git-ignored)
   init: models/7scenes  # real-image features to start from (no ImageNet weights can be downloaded)
-  max_minutes: 75  # CPU time budget (training wall time, summed over resumes)
+  max_minutes: 90  # CPU time budget (training wall time, summed over resumes)
   ckpt_every: 50  # iterations between checkpoints
   val_every: 250  # iterations between validations (synthetic seeds 100-102: exact depth)
   log_every: 10  # iterations between train records

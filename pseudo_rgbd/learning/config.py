@@ -52,6 +52,7 @@ class DataConfig:
     synth_val_seed: int = 100  # synthetic: seed of the validation sequence
     synth_moving: int = 0  # synthetic: independently moving objects in every generated sequence
     synth_focal: list = field(default_factory=list)  # synthetic: fx / width of each seed in turn (cycled; [] = 0.78125)
+    depth_supervision: bool = False  # supervise the depth of training targets with the source's exact depth (synthetic data; scale-invariant log loss, weight train.depth_sup_weight; not SC-Depth)
     sources: list = field(default_factory=list)  # mix: one mapping of data.* keys per source (kind, path, frames, synth_*, skip ...); width/height/static_threshold/preload are the mix's own
 
 
@@ -126,6 +127,8 @@ class RunConfig:
     max_bad_steps: int = 20  # this many NaN/Inf losses or gradients in a row stop training with an error
     pose_source: str = "net"  # net (SC-Depth, self-supervised) | gt: warp with the data's exact poses and train the pose net on them (not SC-Depth; see learning/pose_supervision.py)
     pose_sup_weight: float = 1.0  # weight of the L1 pose loss when pose_source is gt
+    depth_sup_weight: float = 1.0  # weight of the scale-invariant log depth loss on data.depth_supervision sources
+    depth_sup_lambda: float = 0.85  # its variance share (Eigen et al. 2014): 1 = fully scale-invariant, 0 = plain log L2
 
 
 @dataclass

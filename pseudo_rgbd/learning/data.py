@@ -178,6 +178,7 @@ class FrameStore:
     thumbs: dict = field(default_factory=dict)
     pseudo: dict = field(default_factory=dict)
     poses: dict = field(default_factory=dict)  # source index -> ground-truth T_wc (4x4) when the sequence has it
+    sup: dict = field(default_factory=dict)  # row -> exact depth (h,w) float32 metres at the training size (depth supervision)
 
     def image(self, i: int) -> np.ndarray:
         """(h,w,3) uint8 training-size image of source frame ``i``."""
@@ -193,15 +194,21 @@ class FrameStore:
         """(h,w) float32 teacher map of source frame ``i`` at the training size, or None (not a v3 target)."""
         return self.pseudo.get(self.positions[i])
 
+    def sup_depth(self, i: int) -> np.ndarray | None:
+        """(h,w) float32 exact depth (metres, 0 = invalid) of source frame ``i`` at the training size, or None."""
+        return self.sup.get(self.positions[i])
+
 
 def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(), desc: str = "",
-                preload: bool = True, teacher=None, teacher_indices=None) -> FrameStore:
+                preload: bool = True, teacher=None, teacher_indices=None, sup_indices=()) -> FrameStore:
     """Decode the source frames ``indices`` of ``seq`` once, undistort, resize to (width, height).
 
     preload=False keeps only grayscale half-size thumbnails (for the static filter) and GT depths; the
     training images are then decoded on demand (use train.num_workers > 0 to decode in parallel).
     teacher (v3, a ``teacher.Teacher``): its map of each frame in ``teacher_indices`` (default: all) is
     computed on the source frame, undistorted and resized like the image and stored in ``pseudo``.
+    sup_indices: frames whose sensor / exact depth is kept at the training size in ``sup`` (depth supervision;
+    SequenceError when such a frame has no depth).
     """
     cam0 = seq.camera
     if cam0 is None:
@@ -213,6 +220,8 @@ def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(
         cam0 = cam0.undistorted()
     indices = sorted(set(int(i) for i in indices))
     depth_indices = set(int(i) for i in depth_indices)
+    sup_indices = set(int(i) for i in sup_indices)
+    sup = {}
     teacher_indices = set(indices) if teacher_indices is None else set(int(i) for i in teacher_indices)
     pseudo = {}
     imgs = np.empty((len(indices), height, width, 3), np.uint8) if preload else None
@@ -247,6 +256,12 @@ def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(
                 depths[row] = d.astype(np.float32)
             if not preload:  # validation targets stay in memory (few)
                 thumbs[("img", i)] = img
+        if i in sup_indices:
+            if fr.depth is None:
+                raise SequenceError(f"{seq.path}: frame {fr.index} has no depth (data.depth_supervision needs the "
+                                    "depth of every training target; set it only on sources with depth)")
+            d = fr.depth.astype(np.float32)
+            sup[row] = resize_depth_like(remap_depth_like(d, maps) if maps is not None else d, width, height)
         if teacher is not None and i in teacher_indices:
             m = np.asarray(teacher(fr), np.float32)
             if m.shape != fr.image.shape[:2]:
@@ -256,7 +271,7 @@ def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(
                 m = remap_depth_like(m, maps)
             pseudo[row] = resize_depth_like(m, width, height)
     store = FrameStore(imgs, cam0.scaled(width, height), {i: r for r, i in enumerate(indices)}, depths, str(seq.path),
-                       thumbs=thumbs, pseudo=pseudo, poses=poses)
+                       thumbs=thumbs, pseudo=pseudo, poses=poses, sup=sup)
     if not preload:
         store.loader = lambda i: prepare(seq._load(i))
     return store
@@ -360,7 +375,9 @@ class SnippetDataset(Dataset):
 
     Item ``i`` (or ``(i, aug_seed)`` from SnippetSampler) -> dict tgt (3,h,w) and refs (2,3,h,w) in [0,1],
     K (3,3) float32 of the (augmented) training image, index (int), flipped (bool: mirrored snippet), and
-    pseudo (1,h,w) float32 (the target's teacher map, same augmentation) when the store has one (v3).
+    pseudo (1,h,w) float32 (the target's teacher map, same augmentation) when the store has one (v3), and
+    gt_depth (1,h,w) float32 (the target's exact depth in metres, 0 = invalid, same scale-crop and flip) when
+    its source has ``data.depth_supervision``.
     """
 
     def __init__(self, stores: list[FrameStore], snippets: list[tuple[int, tuple]], augment: AugmentConfig | None):
@@ -377,7 +394,8 @@ class SnippetDataset(Dataset):
         st = self.stores[sid]
         imgs = [st.image(j) for j in (t, a, b)]
         pseudo = st.pseudo_depth(t) if st.pseudo else None
-        maps = [] if pseudo is None else [pseudo]
+        sup = st.sup_depth(t) if st.sup else None
+        maps = [m for m in (pseudo, sup) if m is not None]
         cam = st.camera
         flipped = False
         if self.augment is not None:
@@ -387,8 +405,10 @@ class SnippetDataset(Dataset):
         ts = [to_tensor(im) for im in imgs]
         item = {"tgt": ts[0], "refs": torch.stack(ts[1:]), "K": torch.from_numpy(cam.K.astype(np.float32)),
                 "index": idx, "flipped": flipped}
-        if maps:
+        if pseudo is not None:
             item["pseudo"] = torch.from_numpy(np.ascontiguousarray(maps[0], dtype=np.float32))[None]
+        if sup is not None:
+            item["gt_depth"] = torch.from_numpy(np.ascontiguousarray(maps[-1], dtype=np.float32))[None]
         rel = snippet_relative_poses(st.poses, (a, t, b), flipped) if st.poses else None
         if rel is not None:
             item["gt_rel"] = torch.from_numpy(rel)
@@ -496,8 +516,10 @@ def _sequence_sets(seq: Sequence, train_spec, val_spec, cfg: TrainConfig, teache
     tr_store = va_store = None
     if tr_sn:
         need = {j for s in tr_sn for j in s}
+        targets = {s[1] for s in tr_sn}
         tr_store = load_frames(seq, need, d.width, d.height, desc="train frames", preload=d.preload,
-                               teacher=teacher, teacher_indices={s[1] for s in tr_sn} if teacher else None)
+                               teacher=teacher, teacher_indices=targets if teacher else None,
+                               sup_indices=targets if d.depth_supervision else ())
     if va_sn:
         need = {j for s in va_sn for j in s}
         va_store = load_frames(seq, need, d.width, d.height, depth_indices=[s[1] for s in va_sn], desc="val frames")
@@ -706,11 +728,15 @@ def _build_sc_depth_pl(cfg: TrainConfig, add, depth_items: list, teacher_for=Non
 
 def collate(batch: list[dict]) -> dict:
     """Stack snippet dicts into a batch: tgt (B,3,h,w), refs (B,2,3,h,w), K (B,3,3), index (B,), and pseudo
-    (B,1,h,w) when every snippet has one (v3)."""
+    (B,1,h,w) when every snippet has one (v3); gt_depth (B,1,h,w) when any snippet has one (zeros = no
+    supervision for the others: a mix of supervised and self-supervised sources)."""
     out = {"tgt": torch.stack([b["tgt"] for b in batch]), "refs": torch.stack([b["refs"] for b in batch]),
            "K": torch.stack([b["K"] for b in batch]), "index": torch.tensor([b["index"] for b in batch])}
     if batch and all("pseudo" in b for b in batch):
         out["pseudo"] = torch.stack([b["pseudo"] for b in batch])
+    if any("gt_depth" in b for b in batch):
+        shape = next(b["gt_depth"] for b in batch if "gt_depth" in b).shape
+        out["gt_depth"] = torch.stack([b.get("gt_depth", torch.zeros(shape)) for b in batch])
     if batch and all("gt_rel" in b for b in batch):
         out["gt_rel"] = torch.stack([b["gt_rel"] for b in batch])  # (B,4,4,4): T_a<-t, T_b<-t, T_t<-a, T_t<-b
     return out

@@ -59,6 +59,7 @@ from .config import TrainConfig, diff_configs, validate
 from .data import SnippetSampler, TrainData, build_data, collate
 from .ddp import DistInfo, all_true, any_true, barrier, broadcast_module, cleanup, init_distributed
 from .networks import DepthNet, PoseNet, normalize_image, sigmoid_to_depth
+from .depth_supervision import silog_loss
 from .pose_supervision import pose_supervision_loss
 from .v2_arn import ARN, arn_forward, build_arn, init_arn_from_pose
 
@@ -129,6 +130,7 @@ def forward_snippet(depth_net, pose_net, batch: dict, cfg: TrainConfig, device, 
     V1 terms always ({"total", "photo", "smooth", "geometry"}).  arn (an ``ARNStep``, v2): the references
     are rectified first and {"rt", "rc", "arn", "rot_before", "rot_after"} are added (total += arn).
     v3 with ``batch["pseudo"]``: {"normal", "rank", "ern", "v3"} are added (total += v3).
+    ``batch["gt_depth"]`` (data.depth_supervision): "depth_sup" is added (total += depth_sup_weight x it).
     """
     tgt = batch["tgt"].to(device, non_blocking=True)
     refs = batch["refs"].to(device, non_blocking=True)
@@ -170,6 +172,10 @@ def forward_snippet(depth_net, pose_net, batch: dict, cfg: TrainConfig, device, 
         loss["total"] = loss["total"] + extra["arn"]
     if "pose_sup" in extra:
         loss["total"] = loss["total"] + cfg.train.pose_sup_weight * extra["pose_sup"]
+    if "gt_depth" in batch:  # not SC-Depth: exact depth of the supervised sources' targets (depth_supervision.py)
+        extra["depth_sup"] = silog_loss(d_tgt, batch["gt_depth"].to(device, non_blocking=True),
+                                        cfg.train.depth_sup_lambda)
+        loss["total"] = loss["total"] + cfg.train.depth_sup_weight * extra["depth_sup"]
     if cfg.model.version == "v3" and "pseudo" in batch:
         from .v3_losses import v3_losses
 
