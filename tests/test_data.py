@@ -58,6 +58,27 @@ def test_K_follows_resize_crop_flip_exactly():
     assert any(flipped) and not all(flipped)  # some draws flipped, some did not
 
 
+def test_grayscale_augmentation_greys_whole_snippets_with_its_probability():
+    rng = np.random.default_rng(0)
+    imgs = [(rng.random((16, 16, 3)) * 255).astype(np.uint8) for _ in range(3)]
+    cam = Camera(20.0, 20.0, 7.5, 7.5, 16, 16)
+    grey = []
+    for seed in range(40):
+        out, _, _ = D.augment_snippet(imgs, cam, AugmentConfig(scale_max=1.0, flip_prob=0.0, brightness=0.0,
+                                                               contrast=0.0, saturation=0.0, grayscale_prob=0.5),
+                                      np.random.default_rng(seed))
+        g = [np.allclose(im[..., 0], im[..., 1]) and np.allclose(im[..., 1], im[..., 2]) for im in out]
+        assert len(set(g)) == 1  # one draw for the snippet
+        if g[0]:
+            np.testing.assert_allclose(out[0][..., 0], imgs[0].astype(np.float32) @ [0.299, 0.587, 0.114] / 255.0,
+                                       atol=1e-5)
+        grey.append(g[0])
+    assert 8 < sum(grey) < 32
+    off, _, _ = D.augment_snippet(imgs, cam, AugmentConfig(scale_max=1.0, flip_prob=0.0, brightness=0.0, contrast=0.0,
+                                                           saturation=0.0), np.random.default_rng(1))
+    np.testing.assert_array_equal(off[0], imgs[0].astype(np.float32) / 255.0)
+
+
 def test_static_frames_are_dropped():
     imgs = tiny_images(10)
     imgs[4] = imgs[3]

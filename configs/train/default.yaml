@@ -29,6 +29,7 @@ augment:  # Augmentations applied identically to the 3 frames of a snippet; K fo
   brightness: 0.1  # colour jitter: brightness factor drawn in [1-b, 1+b]
   contrast: 0.1  # colour jitter: contrast factor drawn in [1-c, 1+c]
   saturation: 0.1  # colour jitter: saturation factor drawn in [1-s, 1+s]
+  grayscale_prob: 0.0  # probability of a grey snippet (luma in all 3 channels): monochrome cameras such as KITTI's image_0
 model:  # Depth and pose network sizes and the depth range of the sigmoid output.
   version: v1  # v1 (SC-Depth) | v2 (+ Auto-Rectify Network, section v2) | v3 (+ pseudo-depth losses, section v3)
   num_layers: 18  # ResNet depth of both encoders (18 or 34/50 where supported)

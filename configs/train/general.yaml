@@ -31,6 +31,7 @@ augment:
   brightness: 0.2  # stronger colour jitter (default 0.1): other cameras, other exposure
   contrast: 0.2  # contrast factor in [0.8, 1.2]
   saturation: 0.2  # saturation factor in [0.8, 1.2]
+  grayscale_prob: 0.25  # a quarter of the snippets grey: monochrome cameras (KITTI's image_0) are common
 model:
   version: v2  # as models/7scenes: the Auto-Rectify Network removes the rotation of handheld pairs
   num_layers: 18  # ResNet-18 encoders (the models/7scenes architecture)

@@ -38,6 +38,9 @@ def register(subparsers) -> None:
     p.add_argument("--size", default=None, metavar="WxH",
                    help="network input size, multiples of 32 (default: the training size; "
                    "sc_depth_pl: by dataset, kitti 832x256, nyu 320x256, ddad 640x384)")
+    p.add_argument("--fixed-size", action="store_true",
+                   help="graphs fixed at --size (default: any multiple-of-32 size; each camera then runs at the size "
+                        "of about as many pixels that keeps its aspect ratio)")
     p.add_argument("--no-verify", action="store_true", help="skip the onnxruntime-vs-torch check")
     p.set_defaults(func=run)
 
@@ -49,16 +52,17 @@ def run(args) -> int:
     if args.from_sc_depth_pl is not None:
         from ..learning.sc_depth_pl_import import export_sc_depth_pl
 
-        meta = export_sc_depth_pl(args.from_sc_depth_pl, args.out, size, verify=not args.no_verify)
+        meta = export_sc_depth_pl(args.from_sc_depth_pl, args.out, size, verify=not args.no_verify,
+                                  any_size=not args.fixed_size)
     else:
         from ..learning.export import export_checkpoint
 
-        meta = export_checkpoint(args.ckpt, args.out, size, verify=not args.no_verify)
+        meta = export_checkpoint(args.ckpt, args.out, size, verify=not args.no_verify, any_size=not args.fixed_size)
     arch = meta["architecture"]
     d = arch["depth"]
     p = arch.get("pose")
     print(f"wrote {args.out}/ (depth.onnx{', pose.onnx' if p else ''}, model.json, weights.pt): "
-          f"input {meta['input_width']}x{meta['input_height']}, DepthNet ResNet-{d['num_layers']} width {d['width']:g}"
+          f"input {meta['input_width']}x{meta['input_height']}{' (any size)' if meta.get('any_size') else ''}, DepthNet ResNet-{d['num_layers']} width {d['width']:g}"
           + (f", PoseNet ResNet-{p['num_layers']} width {p['width']:g}" if p else ", no pose net")
           + f", depth range [{meta['min_depth']:.4g}, {meta['max_depth']:.4g}]")
     ex = meta.get("export", {})

@@ -36,6 +36,23 @@ def init_config(init: str | Path) -> TrainConfig:
     return c
 
 
+def _any_size_input(init: str | Path, input_path: str, frames: str | None, calib: str | None):
+    """(w, h) the any-size --init model runs the input's frames at (OnnxModel.input_size_for), else None."""
+    mj = Path(init) / "model.json"
+    if not mj.is_file():
+        return None
+    meta = json.loads(mj.read_text())
+    if not meta.get("any_size"):
+        return None
+    from ..io.sequences import open_sequence
+    from .onnx_model import fit_input_size
+
+    cam = open_sequence(input_path, frames, calib).camera
+    if cam is None:
+        return None  # the data step names the missing calibration
+    return fit_input_size((int(meta["input_width"]), int(meta["input_height"])), cam.width, cam.height)
+
+
 EXPORT_RESERVE_S = 20.0  # of adapt's budget, kept for the ONNX export and its check (measured 5-15 s here)
 
 
@@ -57,6 +74,9 @@ def adapt(input_path: str, init: str, out: str, minutes: float, calib: str | Non
           "train.pose_source=net"]  # no labels on the user's video: self-supervised, whatever the init used
     if skip is not None:
         ov.append(f"data.skip={skip}")
+    size = _any_size_input(init, input_path, frames, calib)
+    if size is not None:  # an any-size model adapts at the size it will run the input at (its aspect ratio)
+        ov += [f"data.width={size[0]}", f"data.height={size[1]}"]
     ov.append(f"optim.lr={lr if lr is not None else 1e-4}")
     cfg = base.with_overrides(ov + list(overrides))
     res = train(cfg, resume="auto", device=device, init=init, deadline=deadline)

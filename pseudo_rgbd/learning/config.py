@@ -66,6 +66,7 @@ class AugmentConfig:
     brightness: float = 0.1  # colour jitter: brightness factor drawn in [1-b, 1+b]
     contrast: float = 0.1  # colour jitter: contrast factor drawn in [1-c, 1+c]
     saturation: float = 0.1  # colour jitter: saturation factor drawn in [1-s, 1+s]
+    grayscale_prob: float = 0.0  # probability of a grey snippet (luma in all 3 channels): monochrome cameras such as KITTI's image_0
 
 
 @dataclass

@@ -27,7 +27,8 @@ same scale-crop and flip as the images (no colour jitter).  Validation snippets 
 
 Augmentation (training only, the same draw for the 3 frames of a snippet): random up-scale by s in
 [1, scale_max] followed by a random crop back to the training size, horizontal flip, colour jitter
-(brightness, contrast, saturation). The camera is updated with ``Camera.scaled``/``cropped``/``flipped`` so
+(brightness, contrast, saturation), and with probability grayscale_prob the grey image in all three channels
+(what a monochrome camera gives the network). The camera is updated with ``Camera.scaled``/``cropped``/``flipped`` so
 that a 3D point projects with the augmented K exactly onto the pixel where the augmented image shows it.
 
 Determinism: the sampler yields ``(snippet index, augmentation seed)`` pairs; the seed is a pure function of
@@ -353,6 +354,8 @@ def augment_snippet_maps(images: list[np.ndarray], maps: list[np.ndarray], camer
             im = (im - gray) * sat + gray
             res.append(np.clip(im, 0.0, 1.0))
         out = res
+    if cfg.grayscale_prob > 0 and rng.uniform() < cfg.grayscale_prob:  # a monochrome camera (e.g. KITTI image_0)
+        out = [np.repeat(im @ np.float32([0.299, 0.587, 0.114])[:, None], 3, 2) for im in out]
     return out, maps, cam, flipped
 
 

@@ -1,12 +1,14 @@
 """Export trained DepthNet/PoseNet to a model folder: depth.onnx, pose.onnx, model.json.
 
-Graphs (opset 17, dynamic batch, fixed H x W = the model input size):
+Graphs (opset 17, dynamic batch; H x W any multiple of 32 when model.json "any_size" is true, the default, else
+fixed at the model input size):
   depth.onnx  input  "image" float32 (B,3,H,W) RGB in [0,1]   (normalisation (x-0.45)/0.225 is inside the graph)
               output "depth" float32 (B,1,H,W) in model units = 1/(a*sigmoid + b), within [min_depth, max_depth]
   pose.onnx   inputs "tgt", "ref" float32 (B,3,H,W) RGB in [0,1]
               outputs "pose" (B,6) [tx,ty,tz,rx,ry,rz] (R = Rx@Ry@Rz, radians) and "T" (B,4,4) = T_ref<-tgt,
               which maps points of the target camera into the reference camera.
-model.json   input_width, input_height, normalisation, min_depth, max_depth, pose_convention, architecture,
+model.json   input_width, input_height (the training size; an any-size model runs each camera at the multiple-of-32
+             size of about that many pixels that keeps the camera's aspect ratio: OnnxModel.input_size_for), any_size, normalisation, min_depth, max_depth, pose_convention, architecture,
              training {...}, metrics {...}, export {opset, max_abs_diff_depth, max_abs_diff_pose, ...}.
 weights.pt   the torch weights as a training checkpoint (checkpoint.py format + "architecture"), so that a
              model folder can be fine-tuned (`train --init models/NAME`, `adapt`).
@@ -77,13 +79,13 @@ def _fix_output_shapes(path: Path, output_shapes: dict) -> None:
 
 
 def _onnx_export(module: nn.Module, args: tuple, path: Path, input_names, output_names,
-                 output_shapes: dict | None = None) -> None:
+                 output_shapes: dict | None = None, any_size: bool = False) -> None:
     """torch.onnx.export with the TorchScript exporter (stable for these convnets), falling back to dynamo.
 
     (torch 2.13: the dynamo exporter only implements opset >= 18 and fails converting ReflectionPad's Pad
     down to 17, so the TorchScript exporter, dynamo=False, is used first.)
     """
-    dyn = {n: {0: "batch"} for n in input_names}
+    dyn = {n: ({0: "batch", 2: "height", 3: "width"} if any_size else {0: "batch"}) for n in input_names}
     errors = []
     for dynamo in (False, True):
         try:
@@ -115,10 +117,11 @@ def _ort_session(path: Path):
 
 def export_model(depth_net: DepthNet, pose_net: PoseNet | None, cfg_dict: dict | None, out_dir, input_size,
                  extra_meta: dict | None = None, *, verify: bool = True, tol: float = 1e-4,
-                 write_weights: bool = True) -> dict:
+                 write_weights: bool = True, any_size: bool = True) -> dict:
     """Write depth.onnx, pose.onnx (if pose_net) and model.json into out_dir; returns the model.json dict.
 
-    input_size (w, h): the fixed network input (multiples of 32).  cfg_dict: training config dict (stored under
+    input_size (w, h): the network input (multiples of 32): fixed, or with any_size the nominal size of graphs
+    whose height and width are free (multiples of 32; verified at a second size too).  cfg_dict: training config dict (stored under
     "training"); extra_meta: merged into model.json (e.g. {"metrics": {...}, "training": {"iterations": N}}).
     With verify, onnxruntime outputs are compared with torch on a random image; a difference above tol raises
     ModelError.
@@ -135,24 +138,37 @@ def export_model(depth_net: DepthNet, pose_net: PoseNet | None, cfg_dict: dict |
     img = torch.rand(1, 3, h, w, generator=g)
     img2 = torch.rand(1, 3, h, w, generator=g)
     dgraph = DepthGraph(depth_net, min_d, max_d).eval()
-    _onnx_export(dgraph, (img,), out / "depth.onnx", ["image"], ["depth"], {"depth": ["batch", 1, h, w]})
+    hw = ["height", "width"] if any_size else [h, w]
+    _onnx_export(dgraph, (img,), out / "depth.onnx", ["image"], ["depth"], {"depth": ["batch", 1, *hw]}, any_size)
     diffs = {}
+    # an any-size graph is checked at a second, other-aspect size as well
+    sizes = [(h, w)] + ([(h + 32, w + 64)] if any_size else [])
     if verify:
-        with torch.no_grad():
-            ref = dgraph(img).numpy()
-        got = _ort_session(out / "depth.onnx").run(["depth"], {"image": img.numpy()})[0]
-        diffs["max_abs_diff_depth"] = _rel_check(got, ref, tol, "depth.onnx")
+        sess = _ort_session(out / "depth.onnx")
+        diffs["max_abs_diff_depth"] = 0.0
+        for hh, ww in sizes:
+            x = img if (hh, ww) == (h, w) else torch.rand(1, 3, hh, ww, generator=g)
+            with torch.no_grad():
+                ref = dgraph(x).numpy()
+            got = sess.run(["depth"], {"image": x.numpy()})[0]
+            diffs["max_abs_diff_depth"] = max(diffs["max_abs_diff_depth"], _rel_check(got, ref, tol, "depth.onnx"))
 
     if pose_net is not None:
         pose_net = pose_net.eval().cpu()
         pgraph = PoseGraph(pose_net).eval()
         _onnx_export(pgraph, (img, img2), out / "pose.onnx", ["tgt", "ref"], ["pose", "T"],
-                     {"pose": ["batch", 6], "T": ["batch", 4, 4]})
+                     {"pose": ["batch", 6], "T": ["batch", 4, 4]}, any_size)
         if verify:
-            with torch.no_grad():
-                rv, rT = (t.numpy() for t in pgraph(img, img2))
-            gv, gT = _ort_session(out / "pose.onnx").run(["pose", "T"], {"tgt": img.numpy(), "ref": img2.numpy()})
-            diffs["max_abs_diff_pose"] = max(_rel_check(gv, rv, tol, "pose.onnx"), _rel_check(gT, rT, tol, "pose.onnx"))
+            sess = _ort_session(out / "pose.onnx")
+            diffs["max_abs_diff_pose"] = 0.0
+            for hh, ww in sizes:
+                a, b = (img, img2) if (hh, ww) == (h, w) else (torch.rand(1, 3, hh, ww, generator=g),
+                                                               torch.rand(1, 3, hh, ww, generator=g))
+                with torch.no_grad():
+                    rv, rT = (t.numpy() for t in pgraph(a, b))
+                gv, gT = sess.run(["pose", "T"], {"tgt": a.numpy(), "ref": b.numpy()})
+                diffs["max_abs_diff_pose"] = max(diffs["max_abs_diff_pose"], _rel_check(gv, rv, tol, "pose.onnx"),
+                                                 _rel_check(gT, rT, tol, "pose.onnx"))
     elif (out / "pose.onnx").exists():
         (out / "pose.onnx").unlink()
 
@@ -162,7 +178,9 @@ def export_model(depth_net: DepthNet, pose_net: PoseNet | None, cfg_dict: dict |
         "format_version": MODEL_FORMAT_VERSION,
         "input_width": w,
         "input_height": h,
-        "input": "RGB float32 NCHW in [0,1]; normalisation is inside the graphs",
+        "any_size": bool(any_size),
+        "input": "RGB float32 NCHW in [0,1]; normalisation is inside the graphs" + (
+            "; any height and width that are multiples of 32" if any_size else ""),
         "normalisation": {"mean": IMAGE_MEAN, "std": IMAGE_STD},
         "min_depth": min_d,
         "max_depth": max_d,
@@ -227,7 +245,7 @@ def _json_default(o):
     return str(o)
 
 
-def export_checkpoint(ckpt_path, out_dir, input_size=None, *, verify: bool = True) -> dict:
+def export_checkpoint(ckpt_path, out_dir, input_size=None, *, verify: bool = True, any_size: bool = True) -> dict:
     """Export a training checkpoint (see checkpoint.py), or a model folder's weights.pt, to a model folder.
 
     input_size defaults to the training size.  The pose net size comes from ckpt["architecture"] when present.
@@ -253,4 +271,4 @@ def export_checkpoint(ckpt_path, out_dir, input_size=None, *, verify: bool = Tru
         },
         "metrics": dict(ckpt.get("metrics") or {}),
     }
-    return export_model(depth, pose, cfg, out_dir, size, extra, verify=verify)
+    return export_model(depth, pose, cfg, out_dir, size, extra, verify=verify, any_size=any_size)

@@ -4,9 +4,12 @@
     D = model.predict_depth(rgb)                # rgb uint8 (H,W,3) -> float32 (H,W) depth in model units
     T_st = model.predict_pose(rgb_t, rgb_s)     # 4x4 float64, maps points of camera t into camera s
 
-Any input image size is accepted: the image is resized to the model input size (cv2.INTER_AREA when shrinking,
-INTER_LINEAR when enlarging), and the depth is resized back to the input size (INTER_LINEAR).  Resizing changes
-the aspect ratio when it differs from the model's; ``aspect_mismatch(shape)`` lets the caller check it.
+Any input image size is accepted: the image is resized to the network input size (cv2.INTER_AREA when shrinking,
+INTER_LINEAR when enlarging), and the depth is resized back to the input size (INTER_LINEAR).  A model exported
+with ``any_size`` (model.json) runs each image at ``input_size_for(width, height)``: the multiple-of-32 size of
+about the training size's pixel count whose aspect ratio is nearest the image's, so a wide or tall camera is not
+squashed (KITTI's 1226x370 runs a 192x128-trained model at 320x96).  A fixed-size model resizes every image to
+its input size, changing the aspect ratio when it differs; ``aspect_mismatch(shape)`` lets the caller check it.
 """
 
 from __future__ import annotations
@@ -21,7 +24,26 @@ import numpy as np
 from ..errors import ModelError
 
 DEFAULT_THREADS = 2
+ANY_SIZE_AREA_RANGE = (0.7, 1.4)  # an any-size model's input keeps its pixel count within this factor of nominal
 MODEL_FORMAT_VERSION = 1  # model.json format this code reads and export writes (a newer one is refused)
+
+
+def fit_input_size(nominal: tuple[int, int], width: int, height: int) -> tuple[int, int]:
+    """The input (w, h) of an any-size model for a width x height image: the multiple-of-32 size with about the
+    nominal (w0, h0)'s pixel count (within ANY_SIZE_AREA_RANGE) whose aspect ratio is nearest the image's (ties:
+    the pixel count nearest the nominal); the nominal size when no such size exists."""
+    w0, h0 = int(nominal[0]), int(nominal[1])
+    area, aspect = w0 * h0, width / height
+    best, best_cost = (w0, h0), None
+    for h in range(32, 8 * h0 + 1, 32):
+        w = max(32, int(round(aspect * h / 32.0)) * 32)
+        ratio = w * h / area
+        if not ANY_SIZE_AREA_RANGE[0] <= ratio <= ANY_SIZE_AREA_RANGE[1]:
+            continue
+        cost = (round(abs(math.log((w / h) / aspect)), 6), abs(math.log(ratio)))
+        if best_cost is None or cost < best_cost:
+            best, best_cost = (w, h), cost
+    return best
 
 
 def euler_pose_to_matrix(vec) -> np.ndarray:
@@ -65,6 +87,8 @@ class OnnxModel:
             if not isinstance(self.meta.get(key), int) or self.meta[key] <= 0:
                 raise ModelError(f"{meta_path}: field '{key}': expected a positive integer")
         self.input_size: tuple[int, int] = (int(self.meta["input_width"]), int(self.meta["input_height"]))
+        self.any_size = bool(self.meta.get("any_size", False))  # graphs accept any multiple-of-32 size
+        self._sizes: dict[tuple[int, int], tuple[int, int]] = {}
         files = self.meta.get("files") or {}
         depth_path = self.model_dir / (files.get("depth") or "depth.onnx")
         if not depth_path.is_file():
@@ -111,6 +135,9 @@ class OnnxModel:
         if len(shape) != 4 or shape[1] not in (3, "3") or (isinstance(shape[2], int) and shape[2] != h) or (
                 isinstance(shape[3], int) and shape[3] != w):
             raise ModelError(f"{path}: input shape {shape} does not match model.json input {w}x{h} (B,3,{h},{w})")
+        if self.any_size and len(shape) == 4 and (isinstance(shape[2], int) or isinstance(shape[3], int)):
+            raise ModelError(f"{path}: model.json field 'any_size' is true but the graph's input is fixed at "
+                             f"{shape}; re-export the model (pseudo-rgbd export MODEL --out MODEL)")
 
     # ------------------------------------------------------------------ properties
     @property
@@ -125,10 +152,21 @@ class OnnxModel:
     def max_depth(self) -> float:
         return float(self.meta.get("max_depth", 100.0))
 
+    def input_size_for(self, width: int, height: int) -> tuple[int, int]:
+        """(w, h) network input for an image of width x height: the model input size, or for an any-size model
+        ``fit_input_size(input_size, width, height)``."""
+        if not self.any_size:
+            return self.input_size
+        key = (int(width), int(height))
+        if key not in self._sizes:
+            self._sizes[key] = fit_input_size(self.input_size, width, height)
+        return self._sizes[key]
+
     def aspect_mismatch(self, image_shape) -> float:
-        """Relative aspect-ratio difference |r_img / r_model - 1| for an image of shape (H, W[, C])."""
+        """Relative aspect-ratio difference |r_img / r_net - 1| for an image of shape (H, W[, C]), r_net that of
+        the network input the image runs at."""
         h, w = int(image_shape[0]), int(image_shape[1])
-        mw, mh = self.input_size
+        mw, mh = self.input_size_for(w, h)
         return abs((w / h) / (mw / mh) - 1.0)
 
     # ------------------------------------------------------------------ preprocessing
@@ -140,7 +178,7 @@ class OnnxModel:
         if img.ndim != 3 or img.shape[2] not in (3, 4) or img.shape[0] < 2 or img.shape[1] < 2:
             raise ModelError(f"predict: expected an RGB image (H,W,3), got shape {img.shape}")
         img = img[:, :, :3]
-        w, h = self.input_size
+        w, h = self.input_size_for(img.shape[1], img.shape[0])
         if img.shape[1] != w or img.shape[0] != h:
             shrink = img.shape[1] > w and img.shape[0] > h
             img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
@@ -157,7 +195,7 @@ class OnnxModel:
         d = self._depth.run([self._depth_out], {self._depth_in: x})[0][0, 0]
         if resize_back:
             H, W = np.asarray(rgb).shape[:2]
-            if (W, H) != self.input_size:
+            if (W, H) != (d.shape[1], d.shape[0]):
                 d = cv2.resize(d, (W, H), interpolation=cv2.INTER_LINEAR)
         return np.ascontiguousarray(d, dtype=np.float32)
 

@@ -180,7 +180,7 @@ def import_sc_depth_pl(path) -> tuple[DepthNet, PoseNet | None, dict]:
     return depth, pose, info
 
 
-def export_sc_depth_pl(path, out_dir, input_size=None, *, verify: bool = True) -> dict:
+def export_sc_depth_pl(path, out_dir, input_size=None, *, verify: bool = True, any_size: bool = True) -> dict:
     """Import a sc_depth_pl checkpoint and export it as a model folder; returns model.json dict."""
     from .export import export_model
 
@@ -199,4 +199,4 @@ def export_sc_depth_pl(path, out_dir, input_size=None, *, verify: bool = True) -
         },
         "import": {"consumed_keys": info["consumed_keys"], "ignored_keys": info["ignored_keys"]},
     }
-    return export_model(depth, pose, {}, out_dir, size, extra, verify=verify)
+    return export_model(depth, pose, {}, out_dir, size, extra, verify=verify, any_size=any_size)
