@@ -344,6 +344,35 @@ def test_tum_folder(tmp_path):
     (tmp_path / "cam.yaml").write_text("fx: 10\nfy: 10\ncx: 8\ncy: 6\nwidth: 16\nheight: 12\ndepth_map_factor: 1000\n")
     seq = open_sequence(tmp_path)
     assert seq.camera.fx == 10 and np.allclose(seq[0].depth, 5.0)
+    # an associations.txt (associate.py output, rgb first) defines the frames, as ORB-SLAM2 reads them:
+    # its pairs only, even against depth.txt; rgb.txt is not needed then
+    pairs = [(i, j) for i, j in ((0, 0), (2, 2), (4, 5), (7, 7))]
+    lines = ["# rgb depth"] + [f"{rgb_t[i]:.6f} rgb/{rgb_t[i]:.6f}.png {depth_t[j]:.6f} depth/{depth_t[j]:.6f}.png"
+                               for i, j in pairs]
+    (tmp_path / "associations.txt").write_text("\n".join(lines) + "\n")
+    (tmp_path / "rgb.txt").unlink()
+    seq = open_sequence(tmp_path)
+    assert isinstance(seq, TUMSequence) and len(seq) == 4
+    fr = list(seq)
+    assert [int(f.image[0, 0, 0]) for f in fr] == [0, 40, 80, 140]
+    assert np.allclose(fr[2].depth, 30.0)  # frame 4 is paired with depth map 5 (5000 x 6 / 1000)
+    assert fr[1].pose_gt is not None and np.allclose(fr[1].pose_gt, _gt_pose(fr[1].timestamp - t0), atol=1e-6)
+    (tmp_path / "associations.txt").write_text("1.0 rgb/a.png 1.01\n")
+    with pytest.raises(SequenceError, match="associations.txt: line 1"):
+        open_sequence(tmp_path)
+
+
+def test_calibration_presets_by_name():
+    from pseudo_rgbd.camera.calib import load_calibration, preset_names
+
+    assert {"tum-fr1", "tum-fr2", "tum-fr3"} <= set(preset_names())
+    fr1 = load_calibration("tum-fr1", image_size=(640, 480))
+    assert (fr1.fx, fr1.fy, fr1.cx, fr1.cy) == (517.3, 516.5, 318.6, 255.3) and fr1.dist[0] == 0.2624
+    assert fr1.depth_map_factor == 5000.0
+    fr3 = load_calibration("tum-fr3")
+    assert fr3.fy == 539.2 and not any(fr3.dist)
+    with pytest.raises(CalibrationError, match="preset name: .*tum-fr1"):
+        load_calibration("tum-fr4")
 
 
 # ----------------------------------------------------------------------------- 7-Scenes, constructed

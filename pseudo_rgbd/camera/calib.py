@@ -39,10 +39,28 @@ _FORMATS_EXPECTED = (
 )
 
 
+def preset_names() -> list[str]:
+    """Names of the calibration presets (configs/calib/NAME.yaml), e.g. tum-fr1, for ``--calib NAME``."""
+    from ..paths import CONFIGS_DIR
+
+    return sorted(p.stem for p in (CONFIGS_DIR / "calib").glob("*.yaml"))
+
+
+def preset_path(name: str) -> Path | None:
+    """configs/calib/NAME.yaml of a preset name (no folder, no suffix), else None."""
+    from ..paths import CONFIGS_DIR
+
+    if not name or "/" in name or "\\" in name or name.endswith((".yaml", ".yml", ".txt")):
+        return None
+    p = CONFIGS_DIR / "calib" / f"{name}.yaml"
+    return p if p.is_file() else None
+
+
 def load_calibration(
     path: str | Path, image_size: ImageSize | None = None, kitti_camera: int | None = None
 ) -> Camera:
-    """Camera of a calibration file, for frames of ``image_size`` = (width, height) if given.
+    """Camera of a calibration file (or of a preset name: configs/calib/NAME.yaml, e.g. ``tum-fr1``), for
+    frames of ``image_size`` = (width, height) if given.
 
     The format is detected from the content. When the file has a size and ``image_size`` is given,
     they must be equal (no implicit resize). ``kitti_camera`` picks P0..P3 of a KITTI calib.txt;
@@ -50,8 +68,11 @@ def load_calibration(
     Raises CalibrationError.
     """
     path = Path(path)
+    if not path.exists() and preset_path(str(path)) is not None:
+        path = preset_path(str(path))
     if not path.is_file():
-        what = "an existing calibration file" + (" (it is a folder)" if path.is_dir() else "")
+        what = "an existing calibration file" + (" (it is a folder)" if path.is_dir() else
+                                                 f", or a preset name: {', '.join(preset_names())}")
         raise CalibrationError(path, None, what)
     try:
         text = path.read_text(encoding="utf-8", errors="replace")

@@ -38,6 +38,7 @@ SEVENSCENES_FPS = 30.0  # 7-Scenes has no timestamps: index / 30 s
 TUM_MAX_DT = 0.02  # s, max |t_rgb - t_depth| to associate (TUM associate.py default)
 TUM_GT_MAX_GAP = 0.1  # s, max gap between the two ground-truth samples interpolated around a frame
 TUM_DEPTH_FACTOR = 5000.0  # TUM depth PNG units per metre
+TUM_ASSOCIATIONS = "associations.txt"  # TUM associate.py output (rgb first); when present its pairs are the frames
 SEVENSCENES_DEPTH_FACTOR = 1000.0  # 7-Scenes depth PNG is in millimetres
 FOLDER_CALIB_NAMES = ("calib.yaml", "cam.yaml", "cam.txt", "camera-intrinsics.txt")
 
@@ -452,10 +453,33 @@ def _read_tum_gt(f: Path) -> _TumGroundTruth:
     return _TumGroundTruth(a[:, 0], a[:, 1:4], a[:, 4:8])
 
 
+def read_tum_associations(f: Path) -> tuple[np.ndarray, list[str], list[str]]:
+    """(rgb stamps, rgb names, depth names) of an associations.txt (TUM associate.py output, as ORB-SLAM2's
+    rgbd_tum reads it): lines 'rgb_stamp rgb/x.png depth_stamp depth/y.png'; '#' comments."""
+    stamps, rgb, depth = [], [], []
+    for ln, line in enumerate(f.read_text().splitlines(), 1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = s.split()
+        try:
+            if len(parts) != 4:
+                raise ValueError
+            stamps.append(float(parts[0]))
+            float(parts[2])
+        except ValueError:
+            raise SequenceError(f"{f}: line {ln}: expected 'rgb_timestamp rgb_file depth_timestamp depth_file', "
+                                f"got '{s[:60]}'") from None
+        rgb.append(parts[1])
+        depth.append(parts[3])
+    return np.asarray(stamps, dtype=np.float64), rgb, depth
+
+
 class TUMSequence(_LazySequence):
     """TUM RGB-D folder: every entry of rgb.txt is a frame (timestamp = its stamp); depth from
     depth.txt associated within 0.02 s (else None), /5000 -> metres (or the calib's DepthMapFactor);
-    ground truth from groundtruth.txt interpolated at the rgb stamp (else None).
+    ground truth from groundtruth.txt interpolated at the rgb stamp (else None). With an associations.txt
+    (TUM's associate.py output, rgb first), its pairs are the frames, as ORB-SLAM2 reads them.
 
     Camera: --calib, else calib.yaml / cam.yaml in the folder, else None (no TUM default assumed).
     """
@@ -465,16 +489,24 @@ class TUMSequence(_LazySequence):
         super().__init__()
         folder = Path(path)
         self.path = str(path)
-        self.stamps, names = read_tum_list(folder / "rgb.txt")
+        assoc = folder / TUM_ASSOCIATIONS
+        if assoc.is_file():
+            self.stamps, names, dnames = read_tum_associations(assoc)
+            listed = assoc
+        else:
+            self.stamps, names = read_tum_list(folder / "rgb.txt")
+            listed = folder / "rgb.txt"
         if len(self.stamps) == 0:
-            raise SequenceError(f"{folder / 'rgb.txt'}: no frames (expected lines 'timestamp rgb/xxx.png')")
+            raise SequenceError(f"{listed}: no frames (expected lines 'timestamp rgb/xxx.png')")
         self.rgb_files = [folder / n for n in names]
         self.depth_files: list[Path | None] = [None] * len(self.rgb_files)
-        if (folder / "depth.txt").is_file():
+        if assoc.is_file():
+            self.depth_files = [folder / n for n in dnames]
+        elif (folder / "depth.txt").is_file():
             dstamps, dnames = read_tum_list(folder / "depth.txt")
             for i, j in associate(self.stamps, dstamps, max_dt).items():
                 self.depth_files[i] = folder / dnames[j]
-        self.size = _first_size(self.rgb_files, folder / "rgb.txt")
+        self.size = _first_size(self.rgb_files, listed)
         self.camera = _camera(calib, [folder / "calib.yaml", folder / "cam.yaml"], self.size)
         self.depth_factor = (self.camera.depth_map_factor if self.camera and self.camera.depth_map_factor
                              else TUM_DEPTH_FACTOR)
@@ -658,7 +690,7 @@ class VideoSequence(_LazySequence):
 def detect_format(path: str | Path) -> str:
     """'video', 'tum', 'kitti', 'kitti-images', '7scenes' or 'images' for an input path; SequenceError."""
     p = Path(path)
-    expected = ("a video file (" + ", ".join(VIDEO_EXTS) + "), an image folder, a TUM RGB-D folder (rgb.txt), "
+    expected = ("a video file (" + ", ".join(VIDEO_EXTS) + "), an image folder, a TUM RGB-D folder (rgb.txt or associations.txt), "
                 "a KITTI odometry sequence (image_0/ or image_2/) or a 7-Scenes folder (frame-*.color.*)")
     if not p.exists():
         raise SequenceError(f"{p}: no such file or folder (expected {expected})")
@@ -666,7 +698,7 @@ def detect_format(path: str | Path) -> str:
         if p.suffix.lower() in VIDEO_EXTS:
             return "video"
         raise SequenceError(f"{p}: not a video file (expected {expected})")
-    if (p / "rgb.txt").is_file():
+    if (p / "rgb.txt").is_file() or (p / TUM_ASSOCIATIONS).is_file():
         return "tum"
     if any((p / n).is_dir() for n in ("image_0", "image_2")):
         return "kitti"
