@@ -236,8 +236,10 @@ def test_eval_depth_calib_registers_the_ground_truth(sevenscenes_dir):
 
 
 def test_any_size_model_keeps_the_camera_aspect_and_a_fixed_one_squashes(tiny, tmp_path):
-    depth, pose, out, meta = tiny
-    assert meta["any_size"] is True  # the default
+    depth, pose, fixed_out, fixed_meta = tiny
+    assert fixed_meta["any_size"] is False  # the default
+    out = tmp_path / "any"
+    assert export_model(depth, pose, {}, out, (W, H), any_size=True)["any_size"] is True
     m = load_model(out, num_threads=1)
     # a 2:1 camera runs at the 2:1 multiple-of-32 size of about 96x64's pixel count, a 3:2 one at the nominal size
     assert m.input_size_for(240, 120) == (128, 64) and m.input_size_for(960, 640) == (W, H)
@@ -252,16 +254,17 @@ def test_any_size_model_keeps_the_camera_aspect_and_a_fixed_one_squashes(tiny, t
     assert got.shape == (64, 128) and np.allclose(got, ref, rtol=1e-4, atol=1e-5)
     assert m.predict_depth(img).shape == (120, 240) and m.aspect_mismatch(img.shape) == pytest.approx(0.0)
     assert m.predict_pose(img, np.roll(img, 3, axis=1)).shape == (4, 4)
-    fixed = export_model(depth, pose, {}, tmp_path / "fixed", (W, H), any_size=False)
-    mf = load_model(tmp_path / "fixed", num_threads=1)
-    assert fixed["any_size"] is False and mf.input_size_for(240, 120) == (W, H)
+    mf = load_model(fixed_out, num_threads=1)
+    assert mf.input_size_for(240, 120) == (W, H)
     assert mf.predict_depth(img, resize_back=False).shape == (H, W)
     # model.json claiming any size over fixed graphs is refused with the fix
-    j = json.loads((tmp_path / "fixed" / "model.json").read_text())
+    bad = tmp_path / "bad"
+    export_model(depth, pose, {}, bad, (W, H), verify=False)
+    j = json.loads((bad / "model.json").read_text())
     j["any_size"] = True
-    (tmp_path / "fixed" / "model.json").write_text(json.dumps(j))
+    (bad / "model.json").write_text(json.dumps(j))
     with pytest.raises(ModelError, match="any_size"):
-        load_model(tmp_path / "fixed", num_threads=1)
+        load_model(bad, num_threads=1)
 
 
 def test_adapt_trains_an_any_size_model_at_the_size_it_runs_the_input_at(tiny, tmp_path):
@@ -269,13 +272,12 @@ def test_adapt_trains_an_any_size_model_at_the_size_it_runs_the_input_at(tiny, t
     from pseudo_rgbd.camera.calib import write_plain_yaml
     from pseudo_rgbd.learning.adapt import _any_size_input
 
-    _, _, out, _ = tiny
+    out = tmp_path / "any"
+    export_model(*tiny[:2], {}, out, (W, H), any_size=True, verify=False)
     folder = tmp_path / "wide"
     folder.mkdir()
     for i in range(3):
         cv2.imwrite(str(folder / f"{i:06d}.png"), np.full((100, 200, 3), 40 * i, np.uint8))
     write_plain_yaml(Camera(150.0, 150.0, 99.5, 49.5, 200, 100), tmp_path / "cam.yaml")
     assert _any_size_input(out, str(folder), None, str(tmp_path / "cam.yaml")) == (128, 64)
-    fixed = tmp_path / "fixed"
-    export_model(*tiny[:2], {}, fixed, (W, H), any_size=False, verify=False)
-    assert _any_size_input(fixed, str(folder), None, str(tmp_path / "cam.yaml")) is None
+    assert _any_size_input(tiny[2], str(folder), None, str(tmp_path / "cam.yaml")) is None  # a fixed-size model

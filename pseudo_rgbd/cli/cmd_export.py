@@ -38,9 +38,9 @@ def register(subparsers) -> None:
     p.add_argument("--size", default=None, metavar="WxH",
                    help="network input size, multiples of 32 (default: the training size; "
                    "sc_depth_pl: by dataset, kitti 832x256, nyu 320x256, ddad 640x384)")
-    p.add_argument("--fixed-size", action="store_true",
-                   help="graphs fixed at --size (default: any multiple-of-32 size; each camera then runs at the size "
-                        "of about as many pixels that keeps its aspect ratio)")
+    p.add_argument("--any-size", action="store_true",
+                   help="graphs of any multiple-of-32 size: each camera then runs at the size of about --size's "
+                        "pixel count nearest its aspect ratio (default: fixed at --size, other aspects are squashed)")
     p.add_argument("--no-verify", action="store_true", help="skip the onnxruntime-vs-torch check")
     p.set_defaults(func=run)
 
@@ -53,11 +53,11 @@ def run(args) -> int:
         from ..learning.sc_depth_pl_import import export_sc_depth_pl
 
         meta = export_sc_depth_pl(args.from_sc_depth_pl, args.out, size, verify=not args.no_verify,
-                                  any_size=not args.fixed_size)
+                                  any_size=args.any_size)
     else:
         from ..learning.export import export_checkpoint
 
-        meta = export_checkpoint(args.ckpt, args.out, size, verify=not args.no_verify, any_size=not args.fixed_size)
+        meta = export_checkpoint(args.ckpt, args.out, size, verify=not args.no_verify, any_size=args.any_size)
     arch = meta["architecture"]
     d = arch["depth"]
     p = arch.get("pose")

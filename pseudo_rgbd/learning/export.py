@@ -1,7 +1,7 @@
 """Export trained DepthNet/PoseNet to a model folder: depth.onnx, pose.onnx, model.json.
 
-Graphs (opset 17, dynamic batch; H x W any multiple of 32 when model.json "any_size" is true, the default, else
-fixed at the model input size):
+Graphs (opset 17, dynamic batch; H x W fixed at the model input size, or any multiple of 32 when exported with
+any_size, model.json "any_size": true):
   depth.onnx  input  "image" float32 (B,3,H,W) RGB in [0,1]   (normalisation (x-0.45)/0.225 is inside the graph)
               output "depth" float32 (B,1,H,W) in model units = 1/(a*sigmoid + b), within [min_depth, max_depth]
   pose.onnx   inputs "tgt", "ref" float32 (B,3,H,W) RGB in [0,1]
@@ -117,7 +117,7 @@ def _ort_session(path: Path):
 
 def export_model(depth_net: DepthNet, pose_net: PoseNet | None, cfg_dict: dict | None, out_dir, input_size,
                  extra_meta: dict | None = None, *, verify: bool = True, tol: float = 1e-4,
-                 write_weights: bool = True, any_size: bool = True) -> dict:
+                 write_weights: bool = True, any_size: bool = False) -> dict:
     """Write depth.onnx, pose.onnx (if pose_net) and model.json into out_dir; returns the model.json dict.
 
     input_size (w, h): the network input (multiples of 32): fixed, or with any_size the nominal size of graphs
@@ -245,7 +245,7 @@ def _json_default(o):
     return str(o)
 
 
-def export_checkpoint(ckpt_path, out_dir, input_size=None, *, verify: bool = True, any_size: bool = True) -> dict:
+def export_checkpoint(ckpt_path, out_dir, input_size=None, *, verify: bool = True, any_size: bool = False) -> dict:
     """Export a training checkpoint (see checkpoint.py), or a model folder's weights.pt, to a model folder.
 
     input_size defaults to the training size.  The pose net size comes from ckpt["architecture"] when present.

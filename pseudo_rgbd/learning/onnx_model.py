@@ -137,7 +137,7 @@ class OnnxModel:
             raise ModelError(f"{path}: input shape {shape} does not match model.json input {w}x{h} (B,3,{h},{w})")
         if self.any_size and len(shape) == 4 and (isinstance(shape[2], int) or isinstance(shape[3], int)):
             raise ModelError(f"{path}: model.json field 'any_size' is true but the graph's input is fixed at "
-                             f"{shape}; re-export the model (pseudo-rgbd export MODEL --out MODEL)")
+                             f"{shape}; re-export the model (pseudo-rgbd export MODEL --out MODEL --any-size)")
 
     # ------------------------------------------------------------------ properties
     @property

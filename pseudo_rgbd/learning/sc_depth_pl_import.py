@@ -180,7 +180,7 @@ def import_sc_depth_pl(path) -> tuple[DepthNet, PoseNet | None, dict]:
     return depth, pose, info
 
 
-def export_sc_depth_pl(path, out_dir, input_size=None, *, verify: bool = True, any_size: bool = True) -> dict:
+def export_sc_depth_pl(path, out_dir, input_size=None, *, verify: bool = True, any_size: bool = False) -> dict:
     """Import a sc_depth_pl checkpoint and export it as a model folder; returns model.json dict."""
     from .export import export_model
 
