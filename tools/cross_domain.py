@@ -3,16 +3,17 @@
 did not see in training, with the defaults, then again after test-time adaptation on that video (`run --adapt`,
 no labels), with ORB-SLAM3 monocular (and RGB-D where the sequence has depth) side by side on the same frames.
 
-    .venv/bin/python tools/cross_domain.py [--out out/cross_domain] [--only ROW ...] [--adapt 10] [--runs 1]
-        [--no7 models/synthetic] [--nokitti models/7scenes] [--general models/7scenes] [--no-peer]
-        [--peer-timeout 600] [--force]
+    .venv/bin/python tools/cross_domain.py [--train] [--out out/cross_domain] [--only ROW ...] [--adapt 10]
+        [--runs 1] [--no7 MODEL] [--nokitti MODEL] [--general MODEL] [--no-peer] [--peer-timeout 600] [--force]
 
 Rows (the model of each row but kitti07-own never saw its scene; say so in its model.json):
-  7scenes     7-Scenes redkitchen frames 0-999 with --no7 (default models/synthetic: trained on rendered rooms only)
-  kitti07     KITTI 07 frames 0-159 with --nokitti (default models/7scenes: trained on 7-Scenes only)
+  7scenes     7-Scenes redkitchen frames 0-999 with --no7 (default runs/no7scenes-export: configs/train/no7scenes.yaml,
+              synthetic scenes + KITTI 07 from the models/synthetic weights, trained by --train (resumable);
+              models/synthetic, trained on rendered rooms only, until it exists)
+  kitti07     KITTI 07 frames 0-159 with --nokitti (default models/general: trained leave-KITTI-out)
   kitti07-own KITTI 07 frames 0-159 with models/kitti (trained on those frames: the in-domain reference)
   handheld    synthetic fast-rotation handheld, seed 0, 300 frames 640x480 (exact ground truth), with --general
-              (default models/7scenes, the model `run` picks for a video; it never saw the synthetic room)
+              (default models/general, the model `run` picks for a video; it never saw seed 0)
 Resumable: a finished run (its ate.json exists, made by the same model) is not run again unless --force; the
 repeats of an adapted row (--runs) reuse its first run's adapted model. ORB-SLAM3 mono on KITTI is paced to 10 Hz
 (unpaced it loses tracking on 2 cores), so its fps there is the pacing's. Prints a Markdown table and
@@ -175,14 +176,32 @@ def main() -> int:
     ap.add_argument("--only", nargs="*", default=None)
     ap.add_argument("--adapt", type=float, default=10.0, help="test-time adaptation minutes (0: skip)")
     ap.add_argument("--runs", type=int, default=1, help="repeats of every run (median and range reported)")
-    ap.add_argument("--no7", type=Path, default=MODELS_DIR / "synthetic", help="a model that never saw 7-Scenes")
-    ap.add_argument("--nokitti", type=Path, default=MODELS_DIR / "7scenes", help="a model that never saw KITTI")
-    ap.add_argument("--general", type=Path, default=MODELS_DIR / "7scenes",
+    ap.add_argument("--no7", type=Path, default=None,
+                    help="a model that never saw 7-Scenes (default: runs/no7scenes-export, the leave-7-Scenes-out "
+                         "model of configs/train/no7scenes.yaml, see --train; else models/synthetic)")
+    ap.add_argument("--nokitti", type=Path, default=None,
+                    help="a model that never saw KITTI (default: models/general, trained leave-KITTI-out)")
+    ap.add_argument("--train", action="store_true",
+                    help="first train (or resume) the leave-7-Scenes-out model into runs/no7scenes-export")
+    ap.add_argument("--general", type=Path, default=None,
                     help="the model for the handheld row (default: the one `run` picks for a video)")
     ap.add_argument("--no-peer", action="store_true", help="skip ORB-SLAM3")
     ap.add_argument("--peer-timeout", type=float, default=600.0)
     ap.add_argument("--force", action="store_true", help="re-run finished runs")
     a = ap.parse_args()
+    general = MODELS_DIR / ("general" if (MODELS_DIR / "general" / "model.json").is_file() else "7scenes")
+    no7 = ROOT / "runs" / "no7scenes-export"
+    if a.train:
+        rc = subprocess.call(CLI + ["train", "--config", ROOT / "configs" / "train" / "no7scenes.yaml",
+                                    "--export", no7], cwd=ROOT)
+        if rc != 0:
+            print(f"training the leave-7-Scenes-out model failed (exit code {rc})", file=sys.stderr)
+            return rc
+    a.general = a.general or general
+    a.nokitti = a.nokitti or general
+    if a.no7 is None:
+        a.no7 = no7 if (no7 / "model.json").is_file() else MODELS_DIR / "synthetic"
+        print(f"7-Scenes row: {a.no7}" + ("" if a.no7 == no7 else " (no leave-7-Scenes-out model yet: --train)"))
     for sub in ("runs", "peer", "logs", "data"):
         (a.out / sub).mkdir(parents=True, exist_ok=True)
     a.out = a.out.resolve()

@@ -9,8 +9,16 @@
 # Camera robustness: the synthetic sources cycle through focal lengths 0.55-1.2 x width (fx 106-230 px at the
 # training width) and the scale-crop augmentation goes to 1.5 x (default 1.15), so the network sees a wider
 # range of focal lengths than one dataset has.
-# (A first attempt without depth supervision, 3673 iterations in 75 min, tracked the synthetic handheld and
-# KITTI 07 worse than models/7scenes; its validation AbsRel on seeds 100-102 went only from 0.456 to 0.431.)
+# NOT SHIPPED (docs/RESULTS.md, "Video the models have never seen"): every attempt so far made real-image depth
+# worse than the weights it started from (AbsRel on 7-Scenes 800-999, models/7scenes 0.128):
+# - without depth supervision (3673 iterations): tracked the synthetic handheld and KITTI 07 worse than
+#   models/7scenes; validation AbsRel on seeds 100-102 only 0.456 -> 0.431;
+# - depth-supervised, 1 real snippet in 6, lambda 0.85, weight 1 (2811 iterations): the handheld at 0.0149 m,
+#   0.151 deg/frame after 850 iterations (models/7scenes 0.0332 m, 0.278), synthetic AbsRel 0.166, but 7-Scenes
+#   AbsRel 0.345 / 0.341 after 850 / 2811;
+# - this recipe (half real, scale-free, weight 0.5; 932 iterations): 7-Scenes AbsRel 0.216 / 0.209 after 300 / 850,
+#   the handheld 0.0288 m, 0.301 deg/frame. Re-estimating the batch-norm statistics on real frames recovered only
+#   0.209 -> 0.196, so it is the weights, not the statistics.
 # Keys not listed take configs/train/default.yaml.
 data:
   kind: mix  # the sources below, every frame resized to width x height (K scaled)
@@ -18,7 +26,11 @@ data:
   height: 128  # multiple of 32
   static_threshold: 1.0  # drop snippets with (nearly) no image change
   sources:  # one mapping of data.* keys per source (see pseudo_rgbd/learning/data.py, kind mix)
-    - {kind: sequence, path: $DATA/7scenes-redkitchen, frames: "0:800", skip: 8}  # real handheld Kinect video
+    # real handheld Kinect video, three frame gaps: about half of the snippets are real (with 1 real in 6, the
+    # synthetic depth supervision took over: AbsRel on 7-Scenes 800-999 went from 0.128 to 0.345 in 850 iterations)
+    - {kind: sequence, path: $DATA/7scenes-redkitchen, frames: "0:800", skip: 8}
+    - {kind: sequence, path: $DATA/7scenes-redkitchen, frames: "0:800", skip: 4}
+    - {kind: sequence, path: $DATA/7scenes-redkitchen, frames: "0:800", skip: 12}
     - {kind: synthetic, synth_kind: room, synth_frames: 120, synth_seeds: [11, 12, 13, 14, 15, 16, 17, 18], skip: 2,
        synth_val_seed: 100, synth_focal: [0.55, 0.78125, 1.0, 1.2], depth_supervision: true}  # handheld room loops
     - {kind: synthetic, synth_kind: handheld, synth_frames: 100, synth_seeds: [21, 22, 23, 24, 25, 26], skip: 4,
@@ -48,14 +60,16 @@ optim:
   lr: 1.0e-4  # fine-tuning (thesis 1e-4)
   batch_size: 4  # snippets per iteration
 train:
-  out_dir: runs/general-sup  # checkpoints + metrics.jsonl + previews (git-ignored)
+  out_dir: runs/general-bal  # checkpoints + metrics.jsonl + previews (git-ignored)
   init: models/7scenes  # real-image features to start from (no ImageNet weights can be downloaded)
-  max_minutes: 90  # CPU time budget (training wall time, summed over resumes)
+  max_minutes: 55  # CPU time budget (training wall time, summed over resumes)
   ckpt_every: 50  # iterations between checkpoints
   val_every: 250  # iterations between validations (synthetic seeds 100-102: exact depth)
   log_every: 10  # iterations between train records
   preview_every: 250  # iterations between depth previews
   num_threads: 1  # 1 thread on the shared 2-core machine
+  depth_sup_weight: 0.5  # the synthetic depth loss beside the real sources' photometric one
+  depth_sup_lambda: 1.0  # scale-free: the synthetic depth teaches shape, not metres (the init's units stay)
 val:
   max_snippets: 10  # validation snippets per validation sequence
   max_depth: 10.0  # depth metrics cap (metres); the street's depth beyond it is ignored
