@@ -73,8 +73,9 @@ def test_v2_v3_config_values_and_overrides():
     v3 = load_config(V23_CONFIGS[1], ["v3.teacher=standin", "v3.tau=0.2"])
     assert v3.model.version == "v3" and v3.v3.teacher == "standin" and v3.v3.tau == 0.2
     assert (v3.loss.geometry, v3.loss.use_auto_mask, v3.loss.per_pixel_min) == (0.5, True, True)
-    # the shipped recipe (the config's header): DRR with the bounded ranking loss, LSR off, V1's smoothness on
-    assert (v3.loss.smooth, v3.v3.normal_weight, v3.v3.rank_weight, v3.v3.ern_weight) == (0.1, 0.0, 0.1, 0.0)
+    # the shipped recipe (the config's header): DRR with the bounded ranking loss, the thesis' LSR normal terms,
+    # V1's smoothness on
+    assert (v3.loss.smooth, v3.v3.normal_weight, v3.v3.rank_weight, v3.v3.ern_weight) == (0.1, 0.1, 0.1, 0.1)
     assert (v3.v3.rank_form, v3.v3.rank_margin) == ("log_hinge", 0.3)
     # the code's defaults are the thesis' eq. 5.13 weights and eq. 5.9's softplus
     thesis = V3Config()

@@ -39,7 +39,8 @@ for name in "${names[@]}"; do
     continue
   fi
   if [ "$name" = 7scenes-v3 ]; then
-    # V3 = V1's stage 1 + a stage 2 with the V3 losses of V1's stage-2 budget (3327 iterations)
+    # V3 = V1's stage 1 + a stage 2 with the V3 losses (ranking + the thesis' normal terms, the config) of V1's
+    # stage-2 budget (3327 iterations)
     v1_stage1 "$name"
     # V3's stage 2 at lr 1e-4 (the thesis' rate): at V1's 3e-4 its validation AbsRel rose from 0.161 to 0.213
     # between iterations 1750 and 2000

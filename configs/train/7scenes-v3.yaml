@@ -6,18 +6,19 @@
 # runs/7scenes-stage1), then this config with `train.init=runs/7scenes-stage1 train.max_iterations=3327
 # optim.lr=1.0e-4 v3.teacher=models/7scenes/depth.onnx v3.teacher_output=depth` (V1's stage-2 iterations; lr 1e-4,
 # the thesis' rate: at 3e-4 the stage-2 validation AbsRel rose from 0.161 to 0.213 after 1750 iterations). Its
-# teacher is this project's V2 model, self-supervised on the same frames 0-799: no 7-Scenes depth enters it
-# (AbsRel 0.149 / d1 0.741 on 800:1000:5, V1 0.176, the teacher 0.125; the earlier stand-in-taught V3, which saw
-# the Kinect depth through its teacher, had 0.135). Without train.init it trains V3 from scratch at the lr below.
-# Deviations from eq. 5.13, measured with the stand-in teacher (held-out frames 800:1000:5):
-# - DRR only: the LSR normal terms are off (normal_weight 0, ern_weight 0) and V1's smoothness stays on
-#   (loss.smooth 0.1). The full thesis V3 (normal 0.1, ern 0.1, smooth 0, softplus ranking) reached AbsRel
-#   0.184 against V1's 0.180: the stand-in's per-pixel noise puts its plane normals ~70 deg off. With a real
-#   teacher, try the thesis weights.
+# teacher is this project's V2 model, self-supervised on the same frames 0-799: no 7-Scenes depth enters it.
+# On 800:1000:5: AbsRel 0.130 / d1 0.782 (V1 0.176, the teacher 0.125). Without the LSR normal terms
+# (normal_weight 0, ern_weight 0) the same stage gave 0.149 / 0.741, and 0.152 / 0.771 with twice the iterations;
+# the earlier stand-in-taught V3, which saw the Kinect depth through its teacher, had 0.135.
+# Without train.init it trains V3 from scratch at the lr below.
+# Deviations from eq. 5.13:
+# - V1's smoothness stays on (loss.smooth 0.1; the thesis has 0 with L_N, §5.3.4). With the stand-in teacher the
+#   full thesis V3 (normal 0.1, ern 0.1, smooth 0, softplus ranking) reached AbsRel 0.184 against V1's 0.180: the
+#   stand-in's per-pixel noise put its plane normals ~70 deg off; a real teacher's normals are smooth.
 # - L_CDR as a bounded hinge on log depth (rank_form log_hinge, rank_margin 0.3): with eq. 5.9's softplus the
 #   ranking loss kept stretching the depth range after ~2000 iterations (validation AbsRel 0.149 at 1750,
 #   then 0.379 held-out while the depth grew 2.3x); the hinge stops pushing pairs already ordered by 0.3 in
-#   log depth (margins 0.05 / 0.15 were worse at equal iterations, 0.6 collapsed after 1000).
+#   log depth (margins 0.05 / 0.15 were worse at equal iterations, 0.6 collapsed after 1000; stand-in teacher).
 # The teacher: a model folder's depth.onnx (v3.teacher_output=depth), or one you bring:
 #   pseudo-rgbd train --config configs/train/7scenes-v3.yaml --teacher path/to/depth_model.onnx
 # (MiDaS/DPT/LeReS-like, input NCHW RGB in [0,1]; v3.teacher_output=depth for LeReS-style depth outputs) or
@@ -50,9 +51,9 @@ loss:
 v3:
   teacher: ""  # REQUIRED: model.onnx | folder of maps | standin (tests/measurements only)
   teacher_output: inverse_depth  # what the teacher outputs: depth (LeReS) | inverse_depth (MiDaS/DPT)
-  normal_weight: 0.0  # gamma: normal matching loss L_N (eq. 5.11; thesis 0.1, off here: header)
+  normal_weight: 0.1  # gamma: normal matching loss L_N (eq. 5.11; the thesis' 0.1)
   rank_weight: 0.1  # delta: confident depth ranking loss L_CDR (eq. 5.10)
-  ern_weight: 0.0  # epsilon: edge-aware relative normal loss L_ERN (eq. 5.12; thesis 0.1, off here)
+  ern_weight: 0.1  # epsilon: edge-aware relative normal loss L_ERN (eq. 5.12; the thesis' 0.1)
   tau: 0.15  # ranking tolerance (pairs with ratio within 1 +- tau dropped)
   rank_normalize: mean  # depth / image mean in L_CDR: on raw depth the net grew its scale 15x (see v3_losses)
   rank_form: log_hinge  # bounded L_CDR (header); softplus = eq. 5.9

@@ -17,6 +17,7 @@ data:  # Where the training snippets come from and how frames are prepared.
   synth_val_seed: 100  # synthetic: seed of the validation sequence
   synth_moving: 0  # synthetic: independently moving objects in every generated sequence
   synth_focal: []  # synthetic: fx / width of each seed in turn (cycled; [] = 0.78125)
+  depth_supervision: false  # supervise the depth of training targets with the source's exact depth (synthetic data; scale-invariant log loss, weight train.depth_sup_weight; not SC-Depth)
   sources: []  # mix: one mapping of data.* keys per source (kind, path, frames, synth_*, skip ...); width/height/static_threshold/preload are the mix's own
 augment:  # Augmentations applied identically to the 3 frames of a snippet; K follows the image.
   enabled: true  # master switch (validation never augments)
@@ -25,6 +26,7 @@ augment:  # Augmentations applied identically to the 3 frames of a snippet; K fo
   brightness: 0.1  # colour jitter: brightness factor drawn in [1-b, 1+b]
   contrast: 0.1  # colour jitter: contrast factor drawn in [1-c, 1+c]
   saturation: 0.1  # colour jitter: saturation factor drawn in [1-s, 1+s]
+  grayscale_prob: 0.0  # probability of a grey snippet (luma in all 3 channels): monochrome cameras such as KITTI's image_0
 model:  # Depth and pose network sizes and the depth range of the sigmoid output.
   version: v3  # v1 (SC-Depth) | v2 (+ Auto-Rectify Network, section v2) | v3 (+ pseudo-depth losses, section v3)
   num_layers: 18  # ResNet depth of both encoders (18 or 34/50 where supported)
@@ -51,7 +53,7 @@ optim:  # Adam optimiser.
   batch_size: 4  # snippets per iteration per process
   grad_clip: 0.0  # clip the global gradient norm to this (0 = off)
 train:  # Loop length, budgets, logging, checkpointing, reproducibility.
-  out_dir: runs/7scenes-v3-cont  # checkpoints, metrics.jsonl, previews/ go here
+  out_dir: runs/7scenes-v3-lsr  # checkpoints, metrics.jsonl, previews/ go here
   init: runs/7scenes-stage1  # start from these weights: a training checkpoint or a model folder with weights.pt
   max_iterations: 3327  # stop after this many optimiser iterations
   max_minutes: 0.0  # stop gracefully after this much training wall time, summed over resumes (0 = off)
@@ -66,6 +68,8 @@ train:  # Loop length, budgets, logging, checkpointing, reproducibility.
   max_bad_steps: 20  # this many NaN/Inf losses or gradients in a row stop training with an error
   pose_source: net  # net (SC-Depth, self-supervised) | gt: warp with the data's exact poses and train the pose net on them (not SC-Depth; see learning/pose_supervision.py)
   pose_sup_weight: 1.0  # weight of the L1 pose loss when pose_source is gt
+  depth_sup_weight: 1.0  # weight of the scale-invariant log depth loss on data.depth_supervision sources
+  depth_sup_lambda: 0.85  # its variance share (Eigen et al. 2014): 1 = fully scale-invariant, 0 = plain log L2
 val:  # Validation on held-out snippets: photometric loss, and depth metrics where GT depth exists.
   max_snippets: 20  # evenly sub-sample the validation snippets to at most this many
   min_depth: 0.1  # depth metrics: ignore GT below this (metres)
@@ -88,9 +92,9 @@ v3:  # SC-DepthV3 settings (config section ``v3``; thesis §5.3, weights eq. 5.1
   teacher: models/7scenes/depth.onnx  # pseudo-depth source: model.onnx | folder of .npy/16-bit .png | standin (tests/measurements)
   teacher_output: depth  # what the teacher outputs: depth | inverse_depth (MiDaS/DPT-like)
   standin_noise_length: 0.0  # teacher standin only: its noise varies over this many px at 640 wide (0 = per pixel)
-  normal_weight: 0.0  # gamma: normal matching loss L_N (replaces the smoothness loss)
+  normal_weight: 0.1  # gamma: normal matching loss L_N (replaces the smoothness loss)
   rank_weight: 0.1  # delta: confident depth ranking loss L_CDR (DRR)
-  ern_weight: 0.0  # epsilon: edge-aware relative normal loss L_ERN
+  ern_weight: 0.1  # epsilon: edge-aware relative normal loss L_ERN
   tau: 0.15  # ranking tolerance: pairs with 1/(1+tau) < p*_a/p*_b < 1+tau are ignored
   rank_normalize: mean  # L_CDR on depth / its image mean (scale-invariant) | zscore (standardised log depth) | none (raw, sc_depth_pl)
   rank_form: log_hinge  # L_CDR phi: softplus (eq. 5.9) | log_hinge (max(0, margin - l*(log d_a - log d_b)), bounded)
