@@ -76,12 +76,12 @@ def test_a_mixed_batch_supervises_only_the_sources_with_depth(tmp_path):
     torch.manual_seed(0)
     dnet, pnet = T.build_networks(cfg)
     loss, d_tgt = T.forward_snippet(dnet, pnet, batch, cfg, "cpu")
-    np.testing.assert_allclose(float(loss["depth_sup"]),
+    np.testing.assert_allclose(float(loss["depth_sup"].detach()),
                                float(silog_loss(d_tgt[:1], batch["gt_depth"][:1], cfg.train.depth_sup_lambda)), rtol=1e-5)
     without = {k: v for k, v in batch.items() if k != "gt_depth"}
     loss0, _ = T.forward_snippet(dnet, pnet, without, cfg, "cpu")
-    np.testing.assert_allclose(float(loss["total"] - loss0["total"]),
-                               cfg.train.depth_sup_weight * float(loss["depth_sup"]), rtol=1e-4)
+    np.testing.assert_allclose(float((loss["total"] - loss0["total"]).detach()),
+                               cfg.train.depth_sup_weight * float(loss["depth_sup"].detach()), rtol=1e-4)
 
 
 def test_training_with_depth_supervision_learns_the_shape(tmp_path):

@@ -28,9 +28,9 @@ data:
   sources:  # one mapping of data.* keys per source (see pseudo_rgbd/learning/data.py, kind mix)
     # real handheld Kinect video, three frame gaps: about half of the snippets are real (with 1 real in 6, the
     # synthetic depth supervision took over: AbsRel on 7-Scenes 800-999 went from 0.128 to 0.345 in 850 iterations)
-    - {kind: sequence, path: $DATA/7scenes-redkitchen, frames: "0:800", skip: 8}
-    - {kind: sequence, path: $DATA/7scenes-redkitchen, frames: "0:800", skip: 4}
-    - {kind: sequence, path: $DATA/7scenes-redkitchen, frames: "0:800", skip: 12}
+    - {kind: sequence, path: $DATA/7scenes-redkitchen, frames: "0:800", skip: 8}  # 8 frames apart (as models/7scenes)
+    - {kind: sequence, path: $DATA/7scenes-redkitchen, frames: "0:800", skip: 4}  # the same frames, 4 apart
+    - {kind: sequence, path: $DATA/7scenes-redkitchen, frames: "0:800", skip: 12}  # and 12 apart
     - {kind: synthetic, synth_kind: room, synth_frames: 120, synth_seeds: [11, 12, 13, 14, 15, 16, 17, 18], skip: 2,
        synth_val_seed: 100, synth_focal: [0.55, 0.78125, 1.0, 1.2], depth_supervision: true}  # handheld room loops
     - {kind: synthetic, synth_kind: handheld, synth_frames: 100, synth_seeds: [21, 22, 23, 24, 25, 26], skip: 4,
