@@ -89,7 +89,7 @@ def test_kill_9_during_adapt_resumes_and_stays_within_the_budget(video, tmp_path
     from pseudo_rgbd.learning.checkpoint import load_checkpoint
 
     out = tmp_path / "run"
-    budget_min = 1.0
+    budget_min = 1.5  # room for the first checkpoint (iteration 100) before the budget ends on a slow day (1.0 gave 76)
     cmd = [sys.executable, "-m", "pseudo_rgbd", "run", str(video / "video.mp4"), "--calib", str(video / "cam.yaml"),
            "--model", str(MODELS_DIR / "synthetic"), "--out", str(out), "--no-progress", "--no-dense", "--rerun",
            "off", "--no-loop", "--adapt", str(budget_min)]

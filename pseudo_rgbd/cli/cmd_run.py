@@ -78,19 +78,20 @@ def _is_kitti(seq) -> bool:
     return type(seq).__name__ == "KittiSequence"
 
 
-def _stop_on_sigterm(stopped: threading.Event):
-    """SIGTERM (kill, timeout, a job scheduler) stops the run like Ctrl-C, so the outputs so far are written.
-    The handler also sets ``stopped``: a KeyboardInterrupt raised while Python runs a finaliser (``__del__``) is
-    swallowed, and _Stoppable raises it again at the next frame. Returns the previous handler (None off the main
-    thread, where signals cannot be set)."""
+def _stop_on_signals(stopped: threading.Event) -> dict:
+    """Ctrl-C (SIGINT) and SIGTERM (kill, timeout, a job scheduler) stop the run, so the outputs so far are
+    written. The handler also sets ``stopped``: a KeyboardInterrupt raised while Python runs a finaliser
+    (``__del__``) or a cleanup is swallowed, and _Stoppable raises it again at the next frame (a Ctrl-C to the
+    process group was lost that way now and then, and the run went on to the end). Returns the previous handlers
+    ({} off the main thread, where signals cannot be set)."""
     if threading.current_thread() is not threading.main_thread():
-        return None
+        return {}
 
     def handler(signum, frame):
         stopped.set()
         raise KeyboardInterrupt(f"signal {signum}")
 
-    return signal.signal(signal.SIGTERM, handler)
+    return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
 
 
 class _Stoppable:
@@ -105,7 +106,7 @@ class _Stoppable:
     def __iter__(self):
         for fd in self.seq:
             if self.stopped.is_set():
-                raise KeyboardInterrupt("signal 15")
+                raise KeyboardInterrupt("signal")
             yield fd
 
 
@@ -256,12 +257,12 @@ def run(args) -> int:
     # the viewer finish (a second Ctrl-C or a kill during mesh extraction keeps them); run.json again after them
     system.on_result = lambda r: write_outputs(r, out, extra, gt=_ground_truth(gt_poses, r, indices))
     stopped = threading.Event()
-    old_term = _stop_on_sigterm(stopped)
+    old_handlers = _stop_on_signals(stopped)
     try:
         res = system.run(_Stoppable(seq, stopped), progress=not args.no_progress,
                          prefetch=1 if extra["realtime"] else 2, fresh=extra["realtime"])
         if stopped.is_set():  # the signal came after the last frame was read, and its exception was swallowed
-            e = KeyboardInterrupt("signal 15")
+            e = KeyboardInterrupt("signal")
             e.slam_result = res  # type: ignore[attr-defined]
             raise e
     except BaseException as e:
@@ -273,8 +274,9 @@ def run(args) -> int:
             _report_errors(res, skip_first=not isinstance(e, KeyboardInterrupt))
         raise
     finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+        for sig, old in old_handlers.items():
+            if old is not None:
+                signal.signal(sig, old)
     s = write_run_json(res, out, extra)
     print(timing_table(s), file=report)
     print(f"outputs written to {out}", file=report)
