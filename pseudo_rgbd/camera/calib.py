@@ -68,8 +68,9 @@ def load_calibration(
     Raises CalibrationError.
     """
     path = Path(path)
-    if not path.exists() and preset_path(str(path)) is not None:
-        path = preset_path(str(path))
+    preset = None if path.exists() else preset_path(str(path))
+    if preset is not None:
+        path = preset
     if not path.is_file():
         what = "an existing calibration file" + (" (it is a folder)" if path.is_dir() else
                                                  f", or a preset name: {', '.join(preset_names())}")

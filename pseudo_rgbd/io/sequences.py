@@ -489,18 +489,18 @@ class TUMSequence(_LazySequence):
         super().__init__()
         folder = Path(path)
         self.path = str(path)
-        assoc = folder / TUM_ASSOCIATIONS
-        if assoc.is_file():
-            self.stamps, names, dnames = read_tum_associations(assoc)
-            listed = assoc
+        listed = folder / TUM_ASSOCIATIONS
+        dnames = None  # depth files paired by the associations file, else associated from depth.txt below
+        if listed.is_file():
+            self.stamps, names, dnames = read_tum_associations(listed)
         else:
-            self.stamps, names = read_tum_list(folder / "rgb.txt")
             listed = folder / "rgb.txt"
+            self.stamps, names = read_tum_list(listed)
         if len(self.stamps) == 0:
             raise SequenceError(f"{listed}: no frames (expected lines 'timestamp rgb/xxx.png')")
         self.rgb_files = [folder / n for n in names]
         self.depth_files: list[Path | None] = [None] * len(self.rgb_files)
-        if assoc.is_file():
+        if dnames is not None:
             self.depth_files = [folder / n for n in dnames]
         elif (folder / "depth.txt").is_file():
             dstamps, dnames = read_tum_list(folder / "depth.txt")

@@ -396,9 +396,10 @@ class SnippetDataset(Dataset):
         sid, (a, t, b) = self.snippets[idx]
         st = self.stores[sid]
         imgs = [st.image(j) for j in (t, a, b)]
-        pseudo = st.pseudo_depth(t) if st.pseudo else None
-        sup = st.sup_depth(t) if st.sup else None
-        maps = [m for m in (pseudo, sup) if m is not None]
+        # the target's depth-like maps, by batch key: the v3 teacher's and the exact depth of depth supervision
+        named = {k: m for k, m in (("pseudo", st.pseudo_depth(t) if st.pseudo else None),
+                                   ("gt_depth", st.sup_depth(t) if st.sup else None)) if m is not None}
+        maps = list(named.values())
         cam = st.camera
         flipped = False
         if self.augment is not None:
@@ -408,10 +409,8 @@ class SnippetDataset(Dataset):
         ts = [to_tensor(im) for im in imgs]
         item = {"tgt": ts[0], "refs": torch.stack(ts[1:]), "K": torch.from_numpy(cam.K.astype(np.float32)),
                 "index": idx, "flipped": flipped}
-        if pseudo is not None:
-            item["pseudo"] = torch.from_numpy(np.ascontiguousarray(maps[0], dtype=np.float32))[None]
-        if sup is not None:
-            item["gt_depth"] = torch.from_numpy(np.ascontiguousarray(maps[-1], dtype=np.float32))[None]
+        for key, m in zip(named, maps):
+            item[key] = torch.from_numpy(np.ascontiguousarray(m, dtype=np.float32))[None]
         rel = snippet_relative_poses(st.poses, (a, t, b), flipped) if st.poses else None
         if rel is not None:
             item["gt_rel"] = torch.from_numpy(rel)

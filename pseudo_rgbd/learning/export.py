@@ -141,13 +141,13 @@ def export_model(depth_net: DepthNet, pose_net: PoseNet | None, cfg_dict: dict |
     hw = ["height", "width"] if any_size else [h, w]
     _onnx_export(dgraph, (img,), out / "depth.onnx", ["image"], ["depth"], {"depth": ["batch", 1, *hw]}, any_size)
     diffs = {}
-    # an any-size graph is checked at a second, other-aspect size as well
-    sizes = [(h, w)] + ([(h + 32, w + 64)] if any_size else [])
+    # check inputs (target, reference): an any-size graph is checked at a second, other-aspect size as well
+    checks = [(img, img2)] + ([(torch.rand(1, 3, h + 32, w + 64, generator=g),
+                                torch.rand(1, 3, h + 32, w + 64, generator=g))] if any_size else [])
     if verify:
         sess = _ort_session(out / "depth.onnx")
         diffs["max_abs_diff_depth"] = 0.0
-        for hh, ww in sizes:
-            x = img if (hh, ww) == (h, w) else torch.rand(1, 3, hh, ww, generator=g)
+        for x, _ in checks:
             with torch.no_grad():
                 ref = dgraph(x).numpy()
             got = sess.run(["depth"], {"image": x.numpy()})[0]
@@ -161,9 +161,7 @@ def export_model(depth_net: DepthNet, pose_net: PoseNet | None, cfg_dict: dict |
         if verify:
             sess = _ort_session(out / "pose.onnx")
             diffs["max_abs_diff_pose"] = 0.0
-            for hh, ww in sizes:
-                a, b = (img, img2) if (hh, ww) == (h, w) else (torch.rand(1, 3, hh, ww, generator=g),
-                                                               torch.rand(1, 3, hh, ww, generator=g))
+            for a, b in checks:
                 with torch.no_grad():
                     rv, rT = (t.numpy() for t in pgraph(a, b))
                 gv, gT = sess.run(["pose", "T"], {"tgt": a.numpy(), "ref": b.numpy()})
