@@ -104,11 +104,12 @@ class Slam:
         cfg, loop_cfg = load_configs(config or default_config_path(preset), overrides)
         if depth == "sensor" and cfg.motion_model == "pose_net":
             cfg = cfg.replace(motion_model="constant_velocity")  # metric depth, network-unit pose translation
-        self.model = None
+        self.model, self.model_dir = None, None
         if depth == "net" or cfg.motion_model == "pose_net":
             from .learning.onnx_model import load_model
 
-            self.model = load_model(Path(model) if model else default_model_dir())
+            self.model_dir = Path(model) if model else default_model_dir()
+            self.model = load_model(self.model_dir)
         source, motion = depth_and_motion(cfg, self.model, depth)
         self.depth = depth
         self.fps = float(fps)
@@ -150,6 +151,27 @@ class Slam:
         from .slam.run_outputs import write_outputs
 
         return write_outputs(self.finish(), out_dir, {"camera": self.camera.to_dict(), "depth": self.depth})
+
+    def load_map(self, map_dir: str | Path, localize: bool = False) -> list[str]:
+        """Start in a map saved by ``run --save-map`` or save_map (before the first frame; ``localize``: track
+        against it without adding to it). Refused (ConfigError) for another camera or vocabulary; returns the
+        warnings (another depth source or model)."""
+        from .slam.map_io import load_compatible
+
+        saved, warnings = load_compatible(map_dir, self.system.cam, self._map_identity())
+        self.system.load_map(saved, localize=localize)
+        return warnings
+
+    def save_map(self, map_dir: str | Path) -> dict:
+        """Write the map (docs/outputs.md, "Saved maps") after finish(); returns its manifest."""
+        self.finish()
+        return self.system.save_map(map_dir, self._map_identity(), {"input": "api", "depth": self.depth})
+
+    def _map_identity(self) -> dict:
+        from .slam.map_io import map_identity
+
+        return map_identity(self.system.loop_cfg.vocabulary_path(), self.system.cfg, self.depth, self.model,
+                            self.model_dir)
 
     def __enter__(self) -> "Slam":
         return self

@@ -59,6 +59,13 @@ class Camera:
         return Camera(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), int(width), int(height), **kw)
 
     @staticmethod
+    def from_dict(d: dict) -> "Camera":
+        """The camera of ``to_dict`` (intrinsics, size, distortion, fps, bf, depth_map_factor)."""
+        return Camera(float(d["fx"]), float(d["fy"]), float(d["cx"]), float(d["cy"]), int(d["width"]),
+                      int(d["height"]), tuple(float(x) for x in (d.get("distortion") or (0.0,) * 5)),
+                      fps=d.get("fps"), bf=d.get("bf"), depth_map_factor=d.get("depth_map_factor"))
+
+    @staticmethod
     def from_fov(width: int, height: int, fov_deg: float) -> "Camera":
         """A guess without calibration: square pixels, the principal point at the image centre, the horizontal
         field of view fov_deg, no distortion."""

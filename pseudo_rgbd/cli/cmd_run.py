@@ -8,6 +8,7 @@ import math
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 from ..api import default_model_dir, depth_and_motion, load_configs
@@ -70,6 +71,16 @@ def register(subparsers) -> None:
     p.add_argument("--pose-out", default=None, metavar="PATH|-",
                    help="also write each frame's pose as a TUM line the moment it is known, flushed per line: a file, "
                         "a FIFO, or - for stdout (the end-of-run summary then goes to stderr)")
+    p.add_argument("--save-map", default=None, metavar="DIR",
+                   help="write the map (keyframes, map points, covisibility, loop edges, every session's frame "
+                        "records) to DIR at the end, also after Ctrl-C (docs/outputs.md, 'Saved maps')")
+    p.add_argument("--load-map", default=None, metavar="DIR",
+                   help="start in a map saved with --save-map: the first frames are relocalised against it and new "
+                        "keyframes join it (multi-session). Refused when the camera or the vocabulary differ")
+    p.add_argument("--localize", action="store_true",
+                   help="with --load-map: only track against the saved map (no new keyframes or map points); where "
+                        "it has too few points, tracking goes on from the previous frame's depth (odometry) and "
+                        "relocalises as soon as it can")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -182,6 +193,12 @@ def run(args) -> int:
         raise ConfigError(f"--adapt {args.adapt:g}: expected a training budget in minutes (> 0, or 0 = off)")
     if args.adapt and args.depth != "net":
         raise ConfigError("--adapt: adapts the depth network; it needs --depth net (got --depth sensor)")
+    if args.localize and not args.load_map:
+        raise ConfigError("--localize: tracks against a saved map; pass --load-map DIR")
+    if args.load_map:
+        from ..slam.map_io import read_manifest
+
+        read_manifest(args.load_map)  # a wrong folder fails before any work
     out = Path(args.out)
     adapt_info = None
     if args.adapt:
@@ -243,6 +260,19 @@ def run(args) -> int:
                 scale = (json.loads(init_meta.read_text()).get("metrics") or {}).get("scale")
         unit = float(scale or 1.0) / max(cfg.depth_scale, 1e-12)
     system.observers.extend(make_observers(args, system.cam, out, kitti, unit))
+    saved = None
+    if args.load_map or args.save_map:
+        from ..slam.map_io import load_compatible, map_identity
+
+        map_info = map_identity(loop_cfg.vocabulary_path(), system.cfg, args.depth, model, model_dir)
+    if args.load_map:
+        saved, warnings = load_compatible(args.load_map, system.cam, map_info)
+        for w in warnings:
+            print(f"warning: {w}", file=sys.stderr)
+        system.load_map(saved, localize=args.localize)
+        print(f"[map] loaded {args.load_map}: {saved.manifest['keyframes']} keyframes, "
+              f"{saved.manifest['map_points']} map points, {len(saved.sessions)} session(s)"
+              + ("; localisation only" if args.localize else ""), file=sys.stderr)
     gt_poses = seq.gt_poses() if hasattr(seq, "gt_poses") else None
     extra = {"input": str(args.input), "frame_selection": args.frames, "calib": args.calib,
              "camera": seq.camera.to_dict(), "config": str(cfg_path), "depth": args.depth,
@@ -255,7 +285,17 @@ def run(args) -> int:
 
     # the trajectory, map points and run.json are written as soon as the result exists, before the dense map and
     # the viewer finish (a second Ctrl-C or a kill during mesh extraction keeps them); run.json again after them
-    system.on_result = lambda r: write_outputs(r, out, extra, gt=_ground_truth(gt_poses, r, indices))
+    session = {"input": str(args.input), "frames": args.frames, "depth": args.depth,
+               "model": extra["model"], "localize": bool(args.localize), "date": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    extra["map"] = {"loaded": args.load_map, "saved": args.save_map, "localize": bool(args.localize),
+                    "session": len(saved.sessions) if saved is not None else 0}
+
+    def on_result(r):
+        write_outputs(r, out, extra, gt=_ground_truth(gt_poses, r, indices))
+        if args.save_map:
+            system.save_map(args.save_map, map_info, session)
+
+    system.on_result = on_result
     stopped = threading.Event()
     old_handlers = _stop_on_signals(stopped)
     try:

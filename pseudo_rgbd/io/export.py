@@ -51,8 +51,7 @@ def load_run(run_dir: str | Path) -> RunFolder:
     if not isinstance(cam, dict):
         raise SequenceError(f"{d / 'run.json'}: field 'camera': expected the run's calibration (written by "
                             "run.json format version 2 and later; run again)")
-    camera = Camera(float(cam["fx"]), float(cam["fy"]), float(cam["cx"]), float(cam["cy"]), int(cam["width"]),
-                    int(cam["height"]), tuple(cam.get("distortion") or (0.0,) * 5))
+    camera = Camera.from_dict(cam)
     xyz, rgb = read_ply_points(d / "map_points.ply")
     return RunFolder(d, camera, read_tum(d / "keyframes.tum"), xyz, rgb, info)
 

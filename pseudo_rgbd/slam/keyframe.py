@@ -33,9 +33,21 @@ class KeyFrame:
         self.T_parent_kf: np.ndarray | None = None
         self.bad = False
         self.segment = 0  # map segment (a new one starts after tracking is lost)
+        self.session = 0  # the run that made it (a map loaded with --load-map holds earlier sessions)
         # images for observers (dense / viz); dropped once they have seen the keyframe
         self.image = frame.image
         self.depth_map = frame.depth_map
+
+    @classmethod
+    def restore(cls, **fields) -> "KeyFrame":
+        """A keyframe from saved fields (slam.map_io): every attribute set by __init__ except the images."""
+        kf = cls.__new__(cls)
+        kf.covis, kf.parent, kf.T_parent_kf, kf.bad, kf.segment, kf.session = {}, None, None, False, 0, 0
+        kf.image = kf.depth_map = None
+        kf.id = fields.pop("kf_id")
+        for k, v in fields.items():
+            setattr(kf, k, v)
+        return kf
 
     @property
     def T_cw(self) -> np.ndarray:

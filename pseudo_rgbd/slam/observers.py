@@ -56,6 +56,19 @@ class RerunObserver(SlamObserver):
         self.logger.log_frame(frame.id, frame.timestamp, T_wc, frame.camera, frame.image, frame.depth_map,
                               tracked_kps, frame.tracked)
 
+    def on_map_loaded(self, slam_map) -> None:
+        """A map loaded with --load-map: its keyframes and points are shown before the first frame."""
+        import numpy as np
+
+        with slam_map.lock:
+            poses = [k.T_wc for k in slam_map.good_keyframes()]
+            good = slam_map.points.good_ids()
+            xyz, rgb = slam_map.points.pos[good].copy(), slam_map.points.color[good].copy()
+        if poses:
+            self.logger.log_keyframes(np.stack(poses), frame=0)
+        if len(xyz):
+            self.logger.log_map_points(xyz, rgb, frame=0)
+
     def on_finish(self, result) -> None:
         self.logger.log_trajectory(result.poses)
         self.logger.log_keyframes(result.kf_poses)

@@ -19,7 +19,8 @@ from ..io.trajectory import TUM_HEADER, Trajectory, tum_line, write_atomic, writ
 from .system import TIMING_KEYS, SlamObserver, SlamResult
 
 RUN_FORMAT = "pseudo-rgbd-run"
-RUN_FORMAT_VERSION = 2  # 1: no format fields, stats.observer_errors; 2: format fields, errors (docs/outputs.md)
+# 1: no format fields, stats.observer_errors; 2: format fields, errors; 3: map, stats.odometry_frames (docs/outputs.md)
+RUN_FORMAT_VERSION = 3
 JOURNAL_NAME = "trajectory.partial.tum"
 
 

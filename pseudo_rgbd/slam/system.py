@@ -68,7 +68,7 @@ class SlamObserver:
 class FrameRecord:
     """Per input frame: source index, timestamp, reference keyframe and pose relative to it (ref_kf -1: before the
     map existed, T_ref_c is then T_wc), status (event: "reloc" = relocalised after a loss, "new_segment" = a new
-    map segment started on it, else "")."""
+    map segment started on it, "odometry" = localisation mode, tracked on the last frame's depth points, else "")."""
 
     index: int
     timestamp: float
@@ -192,10 +192,62 @@ class System:
         self._finished: SlamResult | None = None
         self.frames_without_depth: list[int] = []  # source indices whose depth was (nearly) all invalid
         self.latencies: list[float] = []  # per frame: seconds from read (FrameData.t_read) to pose and observers
+        self.sessions: list = []  # map_io.SessionRecords of the sessions of a loaded map (load_map)
         if self.cam.has_distortion:
             self._maps = self.cam.undistort_maps()
         else:
             self._maps = None
+
+    # -------------------------------------------------------------------------------- saved maps
+    def load_map(self, saved, localize: bool = False) -> None:
+        """Start in a saved map (map_io.SavedMap; before the first frame): its keyframes and points become this
+        map, every good keyframe goes into the place-recognition database, and tracking starts lost, so the first
+        frames are relocalised against it. New keyframes join it (a new session; a loop closure between the
+        sessions corrects both), unless ``localize``: then frames are only tracked against it (no keyframes, no
+        new segments; frames that cannot be relocalised stay lost). Observers with ``on_map_loaded`` see it."""
+        if self.records:
+            raise RuntimeError("load_map: call before the first frame")
+        src = saved.map
+        m = self.map
+        with m.lock:
+            for kf in src.keyframes.values():
+                kf.camera = self.cam
+            m.keyframes, m.points, m._next_kf = src.keyframes, src.points, src._next_kf
+            good = sorted(m.good_keyframes(), key=lambda k: k.id)
+        with self.closer.db.lock:
+            for kf in good:
+                self.closer.db.add(kf.id, self.closer.bow_of(kf)[0])
+        self.closer.loop_edges = list(saved.loop_edges)
+        self.sessions = list(saved.sessions)
+        tr = self.tracker
+        tr.localize = localize
+        tr.session = len(self.sessions)
+        if good:
+            tr.ref_kf = good[-1]
+            tr.segment = tr.ref_kf.segment
+            tr.lost, tr.n_lost = True, 0
+        for o in self.observers:
+            if hasattr(o, "on_map_loaded"):
+                o.on_map_loaded(m)
+
+    def session_records(self, info: dict | None = None):
+        """This run's frame records as a map_io.SessionRecords (``info``: the session's input, depth, model)."""
+        from .map_io import SessionRecords
+
+        r = self.records
+        return SessionRecords(np.array([x.index for x in r], np.int64), np.array([x.timestamp for x in r]),
+                              np.array([x.ref_kf for x in r], np.int64),
+                              np.array([x.T_ref_c for x in r]).reshape(-1, 4, 4),
+                              np.array([x.tracked for x in r], bool), dict(info or {}))
+
+    def save_map(self, out_dir, info: dict, session_info: dict | None = None) -> dict:
+        """Write the map with every session's records (the loaded ones and this run's) to out_dir
+        (map_io.save_map; after finish, or with the threads stopped). Returns the manifest."""
+        from .map_io import save_map
+
+        with self.map.lock:
+            return save_map(out_dir, self.map, self.cam, self.closer.loop_edges,
+                            self.sessions + [self.session_records(session_info)], info)
 
     # -------------------------------------------------------------------------------- per frame
     def prepare(self, fd: FrameData, prev_image: np.ndarray | None) -> "_Prepared":
@@ -282,7 +334,8 @@ class System:
             self.motion.reset()  # lost / just relocalised: no velocity to trust (ORB-SLAM2 clears it)
         else:
             self.motion.update(last.T_wc, f.T_wc)
-        event = "reloc" if res.relocalized else ("new_segment" if res.reinitialised else "")
+        event = "reloc" if res.relocalized else ("new_segment" if res.reinitialised else
+                                                 ("odometry" if res.odometry else ""))
         rec = FrameRecord(fd.index, fd.timestamp, ref.id if ref is not None else -1, T_ref_c, res.tracked,
                           res.n_inliers, event)
         self.records.append(rec)
@@ -438,7 +491,8 @@ class System:
         with m.lock:
             poses = np.stack([self.record_pose(r) for r in self.records]) if self.records \
                 else np.zeros((0, 4, 4))
-            kfs = sorted(m.good_keyframes(), key=lambda k: k.id)
+            # this session's keyframes (a loaded map's earlier ones belong to other inputs: map_io keeps them)
+            kfs = sorted((k for k in m.good_keyframes() if k.session == self.tracker.session), key=lambda k: k.id)
             kf_poses = np.stack([k.T_wc for k in kfs]) if kfs else np.zeros((0, 4, 4))
             good = m.points.good_ids()
             pts = m.points.pos[good].copy()
@@ -463,6 +517,7 @@ class System:
                    "points_culled": self.local_mapping.n_pt_culled, "segments": self.tracker.n_segments,
                    "relocalized_frames": [r.index for r in self.records if r.event == "reloc"],
                    "segment_starts": [r.index for r in self.records if r.event == "new_segment"],
+                   "odometry_frames": [r.index for r in self.records if r.event == "odometry"],
                    "loop_events": [{"kf": e.kf_id, "candidate": e.cand_id, "inliers": e.n_inliers,
                                     "merged_segments": e.merged_segments, "keyframes": e.n_keyframes,
                                     "error_before": round(float(e.error_before), 6),

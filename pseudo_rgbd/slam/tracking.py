@@ -31,6 +31,7 @@ class TrackResult:
     new_keyframe: KeyFrame | None
     reinitialised: bool
     relocalized: bool = False
+    odometry: bool = False  # localisation mode: tracked on the last frame's depth points, too few map points
 
 
 class Tracker:
@@ -63,6 +64,9 @@ class Tracker:
         # applies it to each new frame's depth and pose-net translation)
         self.depth_gain = 1.0
         self.depth_spreads: list[float] = []  # each judged frame's depth disagreement with the map (_check_depth)
+        self.localize = False  # track against the map without adding to it: no keyframes, no new segments
+        self._n_all_inliers, self._all_inliers_pose = 0, np.eye(4)  # of the last local-map optimisation
+        self.session = 0  # session number given to new keyframes (earlier sessions come from a loaded map)
 
     # ----------------------------------------------------------------------------------------- helpers
     def _project(self, T_cw: np.ndarray, Xw: np.ndarray):
@@ -229,12 +233,21 @@ class Tracker:
         # 2) local map
         n_inl = self._track_local_map(f, Xw_match)
         tracked = n_inl >= cfg.min_inliers
+        odometry = False
+        if not tracked and self.localize and self._n_all_inliers >= cfg.min_inliers:
+            # ORB-SLAM2's localisation mode (mbVO): where the saved map has too few points, go on from the last
+            # frame's depth points (visual odometry) instead of losing the frame; the map is found again later
+            tracked = odometry = True
+            f.T_wc = self._all_inliers_pose
+            n_reloc = self._relocalize_odometry(f, Xw_match)
+            if n_reloc:
+                odometry, n_inl, Xw_match = False, n_reloc, self._last_Xw
         f.tracked = tracked
         new_kf = None
         reinit = False
         if tracked:
             self._adopt_segment()
-            if self._need_keyframe(f, n_inl):
+            if not self.localize and self._need_keyframe(f, n_inl):
                 with self.map.lock:
                     new_kf = self._create_keyframe(f)
                 self.last_kf_frame = f.id
@@ -249,7 +262,21 @@ class Tracker:
             return self._track_lost(f, T_wc_pred)
         self.last = f
         self._last_Xw = Xw_match
-        return TrackResult(tracked, n_inl, n_last, new_kf, reinit)
+        return TrackResult(tracked, n_inl, n_last, new_kf, reinit, odometry=odometry)
+
+    def _relocalize_odometry(self, f: Frame, Xw_match: np.ndarray) -> int:
+        """A frame tracked by odometry in localisation mode: relocalise it against the saved map too (ORB-SLAM2
+        does with mbVO: the odometry's local map is only around the last reference keyframe, so the map's other
+        places are found again by place recognition). Returns the local-map inliers (0: the frame keeps its odometry
+        pose and matches)."""
+        T_vo, mp_vo = f.T_wc.copy(), f.mp.copy()
+        n = self._relocalize(f)
+        if n > 0:
+            self.n_relocalized += 1
+            return n
+        f.T_wc, f.mp = T_vo, mp_vo
+        self._last_Xw = Xw_match
+        return 0
 
     def _adopt_segment(self) -> None:
         """Keyframes go into the segment of the map being tracked (changes after a loop merged two
@@ -262,7 +289,7 @@ class Tracker:
         """A frame while tracking is lost: relocalisation only. Frames with segment_min_points keypoints
         with depth count as attempts (a black frame neither counts nor starts a segment); after
         reloc_max_frames failed attempts a new map segment (fresh id) starts at the predicted pose so the
-        run goes on."""
+        run goes on (never in localisation mode: it keeps trying, the frames are lost)."""
         n_inl = self._relocalize(f)
         if n_inl > 0:
             self.n_relocalized += 1
@@ -275,7 +302,7 @@ class Tracker:
         f.tracked = False
         usable = np.count_nonzero(f.depth_kp > 0) >= self.segment_min_points
         self.n_lost += int(usable)  # a black or blank frame is no relocalisation attempt
-        if usable and (self.relocalizer is None or self.n_lost > self.reloc_max_frames):
+        if usable and not self.localize and (self.relocalizer is None or self.n_lost > self.reloc_max_frames):
             self._max_segment = max([self._max_segment, self.segment]
                                     + [k.segment for k in list(self.map.keyframes.values())])
             self.segment = self._max_segment + 1
@@ -386,11 +413,14 @@ class Tracker:
             f.mp[ki] = vis[qi]
             Xw_match[ki] = P[ok][qi]
         sel = np.flatnonzero(np.isfinite(Xw_match[:, 0]))
+        self._n_all_inliers = 0
         if len(sel) < 3:
             return 0
         if cfg.depth_weight:
             self._check_depth(f, Xw_match, sel)
         T_cw, inl = self._optimize(f, Xw_match, sel)
+        # inliers among map points and the last frame's depth points, and the pose they give (localisation mode)
+        self._n_all_inliers, self._all_inliers_pose = int(inl.sum()), inv_T(T_cw)
         f.outlier[:] = False
         f.outlier[sel[~inl]] = True
         n_map_inl = int(((f.mp[sel] >= 0) & inl).sum())
@@ -447,6 +477,7 @@ class Tracker:
         f.mp[~valid] = -1
         kf = KeyFrame(m.new_kf_id(), f)
         kf.segment = self.segment
+        kf.session = self.session
         # new points: close depths without a map point; at least kf_min_new_points closest ones
         free = (kf.mp < 0) & (f.depth_kp > 0)
         if init:
