@@ -104,3 +104,21 @@ def test_map_info_summarises_the_run(run_dir, capsys):
     assert f"{info['frames']} frames ({info['tracked']} tracked), {info['keyframes']} keyframes" in out
     assert f"{info['map_points']} map points" in out and "keyframe path" in out and " m;" in out
 
+
+
+def test_colmap_model_reads_back_with_pycolmap(run_dir, tmp_path):
+    """The exported text model is what COLMAP itself reads: same images, points and world-to-camera poses."""
+    pycolmap = pytest.importorskip("pycolmap")  # a test-only extra (pip install '.[test]')
+    out = tmp_path / "colmap"
+    assert main(["map", "export", str(run_dir), "--format", "colmap", "--out", str(out)]) == 0
+    rec = pycolmap.Reconstruction(str(out / "sparse" / "0"))
+    kf = read_tum(run_dir / "keyframes.tum")
+    xyz, _ = read_ply_points(run_dir / "map_points.ply")
+    assert rec.num_images() == len(kf) and rec.num_points3D() == len(xyz) and rec.num_cameras() == 1
+    by_name = {im.name: im for im in rec.images.values()}
+    for T_wc, stamp in zip(kf.poses, kf.stamps):
+        im = by_name[f"{round(stamp * 30):06d}.jpg"]
+        cfw = im.cam_from_world() if callable(im.cam_from_world) else im.cam_from_world
+        assert np.allclose(cfw.matrix() @ T_wc, np.eye(4)[:3], atol=1e-6)  # (3,4) world-to-camera
+    got = np.array(sorted(p.xyz.tolist() for p in rec.points3D.values()))
+    assert np.allclose(got, np.array(sorted(xyz.tolist())), atol=1e-5)
