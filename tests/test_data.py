@@ -64,7 +64,7 @@ def test_grayscale_augmentation_greys_whole_snippets_with_its_probability():
     cam = Camera(20.0, 20.0, 7.5, 7.5, 16, 16)
     grey = []
     for seed in range(40):
-        out, _, _ = D.augment_snippet(imgs, cam, AugmentConfig(scale_max=1.0, flip_prob=0.0, brightness=0.0,
+        out, _, _, _ = D.augment_snippet_maps(imgs, [], cam, AugmentConfig(scale_max=1.0, flip_prob=0.0, brightness=0.0,
                                                                contrast=0.0, saturation=0.0, grayscale_prob=0.5),
                                       np.random.default_rng(seed))
         g = [np.allclose(im[..., 0], im[..., 1]) and np.allclose(im[..., 1], im[..., 2]) for im in out]
@@ -74,7 +74,7 @@ def test_grayscale_augmentation_greys_whole_snippets_with_its_probability():
                                        atol=1e-5)
         grey.append(g[0])
     assert 8 < sum(grey) < 32
-    off, _, _ = D.augment_snippet(imgs, cam, AugmentConfig(scale_max=1.0, flip_prob=0.0, brightness=0.0, contrast=0.0,
+    off, _, _, _ = D.augment_snippet_maps(imgs, [], cam, AugmentConfig(scale_max=1.0, flip_prob=0.0, brightness=0.0, contrast=0.0,
                                                            saturation=0.0), np.random.default_rng(1))
     np.testing.assert_array_equal(off[0], imgs[0].astype(np.float32) / 255.0)
 

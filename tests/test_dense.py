@@ -12,7 +12,6 @@ from pseudo_rgbd.camera import Camera
 from pseudo_rgbd.dense import (
     DenseConfig,
     DenseWorker,
-    MeshData,
     TSDFMap,
     compare_meshes,
     consistency_mask,
@@ -213,7 +212,7 @@ def test_worker_integrates_everything_queued(mode, tmp_path):
     poses = poses5()
     rgb = checker(CAM)
     shift = make_T(np.eye(3), [1.0, 0.0, 0.0])
-    w = DenseWorker(cfg(queue_size=2, live_mesh_every=2), CAM, mode=mode)
+    w = DenseWorker(cfg(queue_size=2), CAM, mode=mode)
     for k, T in enumerate(poses):
         w.add_keyframe(k, rgb, plane_depth(CAM, T), T)
     w.update_poses({k: shift @ T for k, T in enumerate(poses)})
@@ -229,7 +228,6 @@ def test_worker_integrates_everything_queued(mode, tmp_path):
     v, vr = np.asarray(res.mesh.vertices), np.asarray(ref.vertices)
     assert len(v) == len(vr)
     np.testing.assert_allclose(v.mean(0), vr.mean(0), atol=1e-4)
-    assert isinstance(w.latest_mesh(), MeshData)
     with pytest.raises(RuntimeError):
         w.add_keyframe(9, rgb, plane_depth(CAM, poses[0]), poses[0])
 

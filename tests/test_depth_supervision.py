@@ -3,7 +3,6 @@ supervises the depth net with a scale-invariant log loss, beside self-supervised
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np

@@ -142,3 +142,30 @@ def test_bad_mode_is_a_config_error(tmp_path):
         RerunLogger("window", tmp_path)
     with pytest.raises(ConfigError, match="--rerun connect: expected the viewer's URL in --rerun-url"):
         RerunLogger("connect", tmp_path)
+
+
+def test_the_slam_observer_shows_loop_edges_and_a_loaded_map(tmp_path):
+    """RerunObserver: a loaded map's keyframes and points before the first frame, each closed loop as a line
+    between its two keyframes at their corrected poses."""
+    from types import SimpleNamespace
+
+    from pseudo_rgbd.slam.keyframe import KeyFrame
+    from pseudo_rgbd.slam.map import Map
+    from pseudo_rgbd.slam.observers import RerunObserver
+
+    m = Map()
+    for k in range(3):
+        m.keyframes[k] = KeyFrame.restore(kf_id=k, T_wc=pose(4 * k), mp=np.zeros(0, np.int64))
+    ids = m.points.add(np.array([[0.0, 0, 1], [1, 0, 2]]), np.zeros((2, 32), np.uint8), np.tile([0.0, 0, 1], (2, 1)),
+                       np.ones(2), np.zeros(2, np.int64), 1.2, 8, 0)
+    assert len(ids) == 2
+    obs = RerunObserver("save", tmp_path, None)
+    obs.on_map_loaded(m)
+    obs.on_loop(SimpleNamespace(kf_id=2, cand_id=0), m)
+    obs.logger.close()
+    rows = read_rrd(obs.logger.path)
+    f, centres = rows[("/world/keyframes", "Points3D:positions")][-1]
+    assert f == 0 and np.allclose(centres, [pose(4 * k)[:3, 3] for k in range(3)])
+    assert len(rows[("/world/map_points", "Points3D:positions")][-1][1]) == 2
+    (strip,) = rows[("/world/loops", "LineStrips3D:strips")][-1][1]
+    assert np.allclose(strip, [pose(0)[:3, 3], pose(8)[:3, 3]])

@@ -54,7 +54,6 @@ class DenseConfig:
     worker: str = "process"  # DenseWorker backend: "process" (off the GIL), "thread" or "inline"
     worker_nice: int = 5  # "process" worker: niceness added to the child, so fusion yields the CPU to tracking
     queue_size: int = 32  # bounded keyframe queue of the worker; a put waits only when it is full
-    live_mesh_every: int = 0  # worker: extract a preview mesh every N keyframes (0 = never)
     device: str = "CPU:0"  # Open3D device
 
     @staticmethod
@@ -467,9 +466,6 @@ class TSDFMap:
         if len(mesh.triangles):
             mesh.compute_vertex_normals()
         return mesh
-
-    def extract_mesh_data(self) -> MeshData:
-        return MeshData.from_o3d(self.extract_mesh())
 
     def extract_points(self):
         """Coloured legacy ``o3d.geometry.PointCloud`` of the TSDF zero crossings (world frame)."""

@@ -97,9 +97,6 @@ class _Server:
             raise ValueError(f"unknown dense worker message {kind!r}")
         if idle:
             self.maybe_rebuild()
-        every = self.cfg.live_mesh_every
-        if kind == "kf" and every > 0 and self.n_kf % every == 0:
-            return ("preview", self.n_kf, self.tsdf.extract_mesh_data())
         return None
 
     def maybe_rebuild(self) -> None:
@@ -196,7 +193,6 @@ class DenseWorker:
         self.cfg = cfg
         self.camera = camera
         self.mode = mode or cfg.worker
-        self._latest: tuple[int, MeshData] | None = None
         self._error: str | None = None
         self._done = False
         if self.mode == "inline":
@@ -257,9 +253,7 @@ class DenseWorker:
 
     # --- consumer side ------------------------------------------------------------------------
     def _take(self, reply: tuple) -> tuple | None:
-        if reply[0] == "preview":
-            self._latest = (reply[1], reply[2])
-        elif reply[0] == "error":
+        if reply[0] == "error":
             self._error = reply[1]
         else:
             return reply
@@ -274,11 +268,6 @@ class DenseWorker:
             except queue.Empty:
                 return
             self._take(r)
-
-    def latest_mesh(self) -> MeshData | None:
-        """The newest preview mesh (every ``live_mesh_every`` keyframes), or None."""
-        self._poll()
-        return None if self._latest is None else self._latest[1]
 
     def finish(self, out_dir: str | Path | None = None, timeout: float | None = None) -> DenseResult:
         """Fuse everything queued, apply pending pose updates, extract; writes mesh.ply/dense_points.ply

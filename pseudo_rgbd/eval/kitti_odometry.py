@@ -55,15 +55,6 @@ class KittiResult:
     est: Trajectory = field(repr=False)
     gt_frames: int = 0  # frames of the ground-truth file (num_frames < gt_frames: a partial estimate)
 
-    def per_length(self) -> dict[int, tuple[float, float]]:
-        """Mean (t_err %, r_err deg/100 m) per segment length (lengths without segments are left out)."""
-        out = {}
-        for L in SEGMENT_LENGTHS:
-            rows = self.segments[self.segments[:, 3] == L]
-            if len(rows):
-                out[L] = (float(rows[:, 2].mean() * 100), float(np.degrees(rows[:, 1].mean()) * 100))
-        return out
-
     def to_dict(self) -> dict:
         """Metrics for JSON; t_err / r_err are None (null) without any complete segment, where the table
         (as kitti-odom-eval) shows 0."""

@@ -63,12 +63,6 @@ class Trajectory:
             return 0.0
         return float(np.linalg.norm(np.diff(self.positions, axis=0), axis=1).sum())
 
-    @staticmethod
-    def from_list(stamps, poses) -> "Trajectory":
-        """Build from a sequence of stamps and a sequence of 4x4 poses (empty lists allowed)."""
-        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
-        return Trajectory(np.asarray(stamps, dtype=np.float64), poses)
-
 
 # ----------------------------------------------------------------------------------------------
 # reading

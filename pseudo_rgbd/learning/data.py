@@ -303,24 +303,16 @@ def filter_static(store: FrameStore, snippets, threshold: float) -> list:
 
 
 # ----------------------------------------------------------------------------- augmentation
-def augment_snippet(images: list[np.ndarray], camera: Camera, cfg: AugmentConfig, rng: np.random.Generator):
-    """Apply one random scale-crop, flip and colour jitter to all images of a snippet.
-
-    images: list of (h,w,3) uint8 at the training size of ``camera``. Returns (list of (h,w,3) float32 in
-    [0,1], augmented Camera of the same size, flipped). A flipped snippet shows the mirrored world: a point
-    (X, Y, Z) of the original camera frame appears at the projection of (-X, Y, Z) with the flipped camera.
-    """
-    out, _, cam, flipped = augment_snippet_maps(images, [], camera, cfg, rng)
-    return out, cam, flipped
-
-
 def augment_snippet_maps(images: list[np.ndarray], maps: list[np.ndarray], camera: Camera, cfg: AugmentConfig,
                          rng: np.random.Generator):
-    """``augment_snippet`` that also applies the scale-crop and flip (not the colour jitter) to ``maps``.
+    """Apply one random scale-crop, flip and colour jitter to all images of a snippet, and the same scale-crop and
+    flip (not the colour jitter) to ``maps``.
 
-    maps: (h,w) float32 depth-like maps (0 = invalid, e.g. the v3 pseudo depth) aligned with the images;
-    resampled with the images' interpolation, averaging valid pixels only. The random draws are those of
-    ``augment_snippet`` (maps draw nothing). Returns (images, maps, camera, flipped).
+    images: list of (h,w,3) uint8 at the training size of ``camera``. maps: (h,w) float32 depth-like maps (0 =
+    invalid, e.g. the v3 pseudo depth) aligned with the images; resampled with the images' interpolation,
+    averaging valid pixels only (maps draw nothing from rng). Returns (list of (h,w,3) float32 images in [0,1],
+    maps, augmented Camera of the same size, flipped). A flipped snippet shows the mirrored world: a point
+    (X, Y, Z) of the original camera frame appears at the projection of (-X, Y, Z) with the flipped camera.
     """
     h, w = images[0].shape[:2]
     cam = camera

@@ -53,13 +53,6 @@ def init_distributed(use_cuda: bool) -> DistInfo:
     return info
 
 
-def current_info() -> DistInfo:
-    """DistInfo of an already initialised process group (or the single-process default)."""
-    if dist.is_available() and dist.is_initialized():
-        return DistInfo(dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0")),
-                        dist.get_backend())
-    return DistInfo()
-
 
 def all_true(flag: bool, info: DistInfo, device) -> bool:
     """True when ``flag`` holds on every rank (logical AND through an all-reduce MIN)."""

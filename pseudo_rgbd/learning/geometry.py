@@ -205,13 +205,3 @@ def inverse_warp(ref_img: torch.Tensor, tgt_depth: torch.Tensor, ref_depth: torc
         projected = F.grid_sample(ref_depth, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
     mask = valid_projection_mask(uv, z, h, w)
     return warped, mask, projected, z
-
-
-def scale_intrinsics(K: torch.Tensor, sx: float, sy: float) -> torch.Tensor:
-    """Intrinsics for an image resized by (sx, sy) under the pixel-centre convention."""
-    K = K.clone()
-    K[..., 0, 0] *= sx
-    K[..., 1, 1] *= sy
-    K[..., 0, 2] = (K[..., 0, 2] + 0.5) * sx - 0.5
-    K[..., 1, 2] = (K[..., 1, 2] + 0.5) * sy - 0.5
-    return K

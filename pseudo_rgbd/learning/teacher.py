@@ -269,15 +269,3 @@ def make_teacher(spec: str, output: str = "inverse_depth", **kw) -> Teacher:
     if p.suffix.lower() == ".onnx" or p.is_file():
         return OnnxTeacher(p, output, **kw)
     raise ModelError(f"teacher {spec}: not found (expected model.onnx, a folder of .npy/.png maps, or 'standin')")
-
-
-def cache_pseudo_depth(sequence, teacher: Teacher, out_dir: str | Path, progress: bool = True) -> Path:
-    """Run the teacher over a sequence once and store ``<out_dir>/NNNNNN.npy`` (float16 depth-like, frame index
-    in the name) for a later ``FolderTeacher(out_dir, output="depth")``."""
-    from tqdm import tqdm
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    for fr in tqdm(sequence, desc=f"pseudo depth ({teacher.name})", unit="frame", disable=not progress):
-        np.save(out / f"{fr.index:06d}.npy", teacher.predict(fr).astype(np.float16))
-    return out

@@ -109,7 +109,3 @@ class Frame:
         iv = np.clip(np.rint(self.uv[idx, 1]).astype(np.int64), 0, h - 1)
         img = self.image if self.image.ndim == 3 else np.repeat(self.image[..., None], 3, -1)
         return img[iv, iu]
-
-    def release_images(self) -> None:
-        self.image = None
-        self.depth_map = None

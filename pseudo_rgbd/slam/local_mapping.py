@@ -263,7 +263,7 @@ class LocalMapping:
         fixed = np.array([k not in local_set for k in order])
         # the first keyframe of the map is held fixed (gauge)
         for r, k in enumerate(order):
-            if k == 0 or (m.keyframes[k].segment != kf.segment and False):
+            if k == 0:
                 fixed[r] = True
         if fixed.sum() == 0:
             # no outer keyframe: fix the oldest local one (gauge freedom)

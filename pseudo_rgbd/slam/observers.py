@@ -56,6 +56,12 @@ class RerunObserver(SlamObserver):
         self.logger.log_frame(frame.id, frame.timestamp, T_wc, frame.camera, frame.image, frame.depth_map,
                               tracked_kps, frame.tracked)
 
+    def on_loop(self, event, slam_map) -> None:
+        """A closed loop: its edge between the two keyframes (their corrected poses) joins the view's loop lines."""
+        with slam_map.lock:
+            T_a, T_b = slam_map.kf_pose(event.cand_id), slam_map.kf_pose(event.kf_id)
+        self.logger.log_loop_edge(T_a, T_b)
+
     def on_map_loaded(self, slam_map) -> None:
         """A map loaded with --load-map: its keyframes and points are shown before the first frame."""
         import numpy as np

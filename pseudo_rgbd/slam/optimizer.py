@@ -56,10 +56,6 @@ def residuals(K: Intrinsics, R_cw: np.ndarray, t_cw: np.ndarray, Xw: np.ndarray,
     return e, Xc, st
 
 
-def chi2_values(e: np.ndarray, inv_sigma2: np.ndarray) -> np.ndarray:
-    return (e * e).sum(1) * inv_sigma2
-
-
 @dataclass
 class PoseResult:
     T_cw: np.ndarray
