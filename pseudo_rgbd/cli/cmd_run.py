@@ -144,14 +144,60 @@ def _ground_truth(gt_poses, res, indices=None):
 
 
 def run(args) -> int:
-    from ..io.live import LiveSequence, RealtimeSequence, is_live_source
-    from ..io.sequences import open_sequence
-    from ..slam.config import default_config_path
-    from ..slam.run_outputs import JOURNAL_NAME, PoseJournal, timing_table, write_outputs, write_run_json
+    from ..io.live import RealtimeSequence
+    from ..slam.run_outputs import JOURNAL_NAME, PoseJournal, write_outputs
+    from ..slam.observers import make_observers
     from ..slam.system import System
 
     if args.rerun_url and args.rerun != "connect":
         raise ConfigError(f"--rerun-url {args.rerun_url}: only used with --rerun connect (got --rerun {args.rerun})")
+    seq, live = _open_input(args)
+    kitti, cfg_path, cfg, loop_cfg = _configs(args, seq, live)
+    out = Path(args.out)
+    model, model_dir, adapt_info = _model(args, seq, cfg, out)
+    depth, motion = _depth_and_motion(args, cfg, model, model_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    indices = None if live else getattr(seq, "indices", None)  # each selected frame's source index (ground truth)
+    if args.realtime and not live:
+        seq = RealtimeSequence(seq)
+    system = System(seq.camera, cfg, depth, motion, total_frames=None if live else len(seq), loop_cfg=loop_cfg,
+                    loop_closing=not args.no_loop)
+    system.observers.append(PoseJournal(out / JOURNAL_NAME))  # a kill -9 leaves every tracked frame
+    if args.pose_out:
+        system.observers.append(PoseJournal(sys.stdout if args.pose_out == "-" else Path(args.pose_out)))
+    unit = _metres_per_unit(args, cfg, model, adapt_info)
+    system.observers.extend(make_observers(args, system.cam, out, kitti, unit))
+    saved, map_info = _start_map(args, system, loop_cfg, model, model_dir)
+    gt_poses = seq.gt_poses() if hasattr(seq, "gt_poses") else None
+    extra = {"input": str(args.input), "frame_selection": args.frames, "calib": args.calib,
+             "camera": seq.camera.to_dict(), "config": str(cfg_path), "depth": args.depth,
+             "model": str(model_dir) if model is not None else None, "motion_model": motion.kind,
+             "loop_closing": not args.no_loop, "slam_config": system.cfg.to_dict(),
+             "loop_config": dataclasses.asdict(loop_cfg), "adapt": adapt_info,
+             "live": live, "realtime": bool(args.realtime or live),
+             # filled while the sequence is read
+             "unreadable_frames": getattr(seq, "unreadable", []), "dropped_frames": getattr(seq, "dropped", []),
+             "map": {"loaded": args.load_map, "saved": args.save_map, "localize": bool(args.localize),
+                     "session": len(saved.sessions) if saved is not None else 0}}
+    session = {"input": str(args.input), "frames": args.frames, "depth": args.depth,
+               "model": extra["model"], "localize": bool(args.localize), "date": time.strftime("%Y-%m-%dT%H:%M:%S")}
+
+    # the trajectory, map points and run.json are written as soon as the result exists, before the dense map and
+    # the viewer finish (a second Ctrl-C or a kill during mesh extraction keeps them); run.json again after them
+    def on_result(r):
+        write_outputs(r, out, extra, gt=_ground_truth(gt_poses, r, indices))
+        if args.save_map:
+            system.save_map(args.save_map, map_info, session)
+
+    system.on_result = on_result
+    return _execute(args, system, seq, out, extra)
+
+
+def _open_input(args):
+    """(sequence, live) of args.input, with a camera: its own, --calib's or one guessed from --fov."""
+    from ..io.live import LiveSequence, is_live_source
+    from ..io.sequences import open_sequence
+
     live = is_live_source(args.input)
     if live:
         refused = (("--frames", args.frames), ("--adapt", args.adapt), ("--depth sensor", args.depth == "sensor"))
@@ -174,6 +220,14 @@ def run(args) -> int:
     elif args.fov is not None:
         own = "--calib" if args.calib else "its own"
         raise ConfigError(f"--fov {args.fov:g}: {args.input} has a calibration ({own}); --fov is for inputs without one")
+    return seq, live
+
+
+def _configs(args, seq, live: bool):
+    """(driving preset?, SLAM config path, SlamConfig, LoopConfig) after --preset, --config, --set, --deterministic,
+    --motion; the flags that need no model are checked here too."""
+    from ..slam.config import default_config_path
+
     kitti = _is_kitti(seq) if args.preset == "auto" else args.preset == "driving"  # the driving preset
     cfg_path = Path(args.config) if args.config else default_config_path("kitti" if kitti else "tum")
     cfg, loop_cfg = load_configs(cfg_path, args.set, args.loop_config)
@@ -187,8 +241,6 @@ def run(args) -> int:
         cfg = cfg.replace(motion_model=args.motion)
     elif args.depth == "sensor" and cfg.motion_model == "pose_net":
         cfg = cfg.replace(motion_model="constant_velocity")  # metric depth + network-unit pose translation
-    model = None
-    model_dir = Path(args.model) if args.model else default_model_dir(seq)
     if not (args.adapt == 0 or (args.adapt > 0 and math.isfinite(args.adapt))):
         raise ConfigError(f"--adapt {args.adapt:g}: expected a training budget in minutes (> 0, or 0 = off)")
     if args.adapt and args.depth != "net":
@@ -199,7 +251,14 @@ def run(args) -> int:
         from ..slam.map_io import read_manifest
 
         read_manifest(args.load_map)  # a wrong folder fails before any work
-    out = Path(args.out)
+    return kitti, cfg_path, cfg, loop_cfg
+
+
+def _model(args, seq, cfg, out: Path):
+    """(OnnxModel or None, model folder, adapt info or None): --model or the input's default, adapted first with
+    --adapt; a sequence without depth maps is refused for --depth sensor."""
+    model = None
+    model_dir = Path(args.model) if args.model else default_model_dir(seq)
     adapt_info = None
     if args.adapt:
         from ..learning.adapt import adapt_cached
@@ -229,6 +288,11 @@ def run(args) -> int:
 
             raise SequenceError(f"{args.input}: --depth sensor needs a sequence with depth maps (this one has none); "
                                 "use --depth net")
+    return model, model_dir, adapt_info
+
+
+def _depth_and_motion(args, cfg, model, model_dir: Path):
+    """(DepthSource, MotionModel); --motion pose_net without a pose network is an error, a default one a warning."""
     depth, motion = depth_and_motion(cfg, model, args.depth)
     if args.motion == "pose_net" and motion.kind != "pose_net":
         why = "has no pose network (pose.onnx)" if model is not None else "has no model (model.json not found)"
@@ -237,65 +301,47 @@ def run(args) -> int:
     if cfg.motion_model == "pose_net" and motion.kind != "pose_net" and model is not None:
         print(f"warning: model folder {model_dir} has no pose network (pose.onnx): each frame starts from "
               "constant-velocity motion", file=sys.stderr)
-    out.mkdir(parents=True, exist_ok=True)
-    indices = None if live else getattr(seq, "indices", None)  # each selected frame's source index (ground truth)
-    if args.realtime and not live:
-        seq = RealtimeSequence(seq)
-    system = System(seq.camera, cfg, depth, motion, total_frames=None if live else len(seq), loop_cfg=loop_cfg,
-                    loop_closing=not args.no_loop)
-    system.observers.append(PoseJournal(out / JOURNAL_NAME))  # a kill -9 leaves every tracked frame
-    if args.pose_out:
-        system.observers.append(PoseJournal(sys.stdout if args.pose_out == "-" else Path(args.pose_out)))
+    return depth, motion
+
+
+def _metres_per_unit(args, cfg, model, adapt_info) -> float:
+    """Metres per map unit for the dense map: 1 for sensor depth; for network depth the median GT/prediction scale
+    measured at export (if any); an adapted model (no depth labels on the input) keeps the scale of the model it
+    was adapted from, as nearly as known."""
+    if args.depth != "net":
+        return 1.0
+    scale = (model.meta.get("metrics") or {}).get("scale")
+    if scale is None and adapt_info is not None:
+        init_meta = Path(adapt_info["init"]) / "model.json"
+        if init_meta.is_file():
+            scale = (json.loads(init_meta.read_text()).get("metrics") or {}).get("scale")
+    return float(scale or 1.0) / max(cfg.depth_scale, 1e-12)
+
+
+def _start_map(args, system, loop_cfg, model, model_dir: Path):
+    """(the loaded SavedMap or None, the map identity or None): --load-map puts the saved map into the system."""
+    if not (args.load_map or args.save_map):
+        return None, None
+    from ..slam.map_io import load_compatible, map_identity
+
+    map_info = map_identity(loop_cfg.vocabulary_path(), system.cfg, args.depth, model, model_dir)
+    if not args.load_map:
+        return None, map_info
+    saved, warnings = load_compatible(args.load_map, system.cam, map_info)
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    system.load_map(saved, localize=args.localize)
+    print(f"[map] loaded {args.load_map}: {saved.manifest['keyframes']} keyframes, "
+          f"{saved.manifest['map_points']} map points, {len(saved.sessions)} session(s)"
+          + ("; localisation only" if args.localize else ""), file=sys.stderr)
+    return saved, map_info
+
+
+def _execute(args, system, seq, out: Path, extra: dict) -> int:
+    """Run the SLAM with Ctrl-C / SIGTERM stopping it cleanly; print the summary; the exit code."""
+    from ..slam.run_outputs import timing_table, write_run_json
+
     report = sys.stderr if args.pose_out == "-" else sys.stdout  # stdout carries the poses with --pose-out -
-    from ..slam.observers import make_observers
-
-    unit = 1.0
-    if args.depth == "net":
-        # metres per network depth unit: the median GT/prediction scale measured at export (if any); an adapted
-        # model (no depth labels on the input) keeps the scale of the model it was adapted from, as nearly as known
-        scale = (model.meta.get("metrics") or {}).get("scale")
-        if scale is None and adapt_info is not None:
-            init_meta = Path(adapt_info["init"]) / "model.json"
-            if init_meta.is_file():
-                scale = (json.loads(init_meta.read_text()).get("metrics") or {}).get("scale")
-        unit = float(scale or 1.0) / max(cfg.depth_scale, 1e-12)
-    system.observers.extend(make_observers(args, system.cam, out, kitti, unit))
-    saved = None
-    if args.load_map or args.save_map:
-        from ..slam.map_io import load_compatible, map_identity
-
-        map_info = map_identity(loop_cfg.vocabulary_path(), system.cfg, args.depth, model, model_dir)
-    if args.load_map:
-        saved, warnings = load_compatible(args.load_map, system.cam, map_info)
-        for w in warnings:
-            print(f"warning: {w}", file=sys.stderr)
-        system.load_map(saved, localize=args.localize)
-        print(f"[map] loaded {args.load_map}: {saved.manifest['keyframes']} keyframes, "
-              f"{saved.manifest['map_points']} map points, {len(saved.sessions)} session(s)"
-              + ("; localisation only" if args.localize else ""), file=sys.stderr)
-    gt_poses = seq.gt_poses() if hasattr(seq, "gt_poses") else None
-    extra = {"input": str(args.input), "frame_selection": args.frames, "calib": args.calib,
-             "camera": seq.camera.to_dict(), "config": str(cfg_path), "depth": args.depth,
-             "model": str(model_dir) if model is not None else None, "motion_model": motion.kind,
-             "loop_closing": not args.no_loop, "slam_config": system.cfg.to_dict(),
-             "loop_config": dataclasses.asdict(loop_cfg), "adapt": adapt_info,
-             "live": live, "realtime": bool(args.realtime or live),
-             # filled while the sequence is read
-             "unreadable_frames": getattr(seq, "unreadable", []), "dropped_frames": getattr(seq, "dropped", [])}
-
-    # the trajectory, map points and run.json are written as soon as the result exists, before the dense map and
-    # the viewer finish (a second Ctrl-C or a kill during mesh extraction keeps them); run.json again after them
-    session = {"input": str(args.input), "frames": args.frames, "depth": args.depth,
-               "model": extra["model"], "localize": bool(args.localize), "date": time.strftime("%Y-%m-%dT%H:%M:%S")}
-    extra["map"] = {"loaded": args.load_map, "saved": args.save_map, "localize": bool(args.localize),
-                    "session": len(saved.sessions) if saved is not None else 0}
-
-    def on_result(r):
-        write_outputs(r, out, extra, gt=_ground_truth(gt_poses, r, indices))
-        if args.save_map:
-            system.save_map(args.save_map, map_info, session)
-
-    system.on_result = on_result
     stopped = threading.Event()
     old_handlers = _stop_on_signals(stopped)
     try:

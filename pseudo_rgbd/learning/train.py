@@ -290,6 +290,20 @@ class TrainResult:
 
 
 # ----------------------------------------------------------------------------- trainer
+class _Rate:
+    """Training samples per second between two calls of update (all processes together)."""
+
+    def __init__(self, it: int, samples_per_it: int):
+        self.t, self.it, self.per_it, self.sps = time.time(), it, samples_per_it, 0.0
+
+    def update(self, it: int) -> float:
+        now = time.time()
+        if now > self.t and it > self.it:
+            self.sps = (it - self.it) * self.per_it / (now - self.t)
+        self.t, self.it = now, it
+        return self.sps
+
+
 class Trainer:
     """Runs ``cfg`` to completion (iterations or time budget), resuming from ``out_dir/last.ckpt``.
 
@@ -338,26 +352,11 @@ class Trainer:
             old[s] = signal.signal(s, handler)
         return old
 
-    def run(self) -> TrainResult:
-        cfg, dist_info, dev = self.cfg, self.dist, self.device
-        torch.set_num_threads(max(1, cfg.train.num_threads))
-        seed_everything(cfg.train.seed)
-        main = dist_info.is_main
-        if main:
-            self.out.mkdir(parents=True, exist_ok=True)
-        data = self._data or build_data(cfg, dist_info.rank)
-        if main and self.show_progress:
-            print(f"[train] {data.description}; device {dev}, world size {dist_info.world_size}", flush=True)
-
-        depth_net, pose_net = build_networks(cfg)
-        arn = build_arn_for(cfg)  # v2 only; built after the depth/pose nets so their initialisation is V1's
-        if cfg.model.version == "v3" and not getattr(data.train, "has_pseudo", False):
-            raise ConfigError("model.version = v3: the training data has no pseudo depth for its targets "
-                              "(build it with data.build_data and v3.teacher set)")
-        params = list(depth_net.parameters()) + list(pose_net.parameters())
-        if arn is not None:
-            params += list(arn.parameters())
-        state = {"iteration": 0, "elapsed_s": 0.0, "skipped_steps": 0, "metrics": {}}
+    def _restore(self, depth_net, pose_net, arn, state: dict):
+        """Resume from the output folder's checkpoint (weights, optimizer, iteration and metrics into ``state``)
+        or start from ``--init`` weights; returns (optimizer state or None, the --init lineage or None, the
+        resumed checkpoint path or None)."""
+        cfg, main = self.cfg, self.dist.is_main
         lineage = None  # what the --init weights were trained for (kept in every checkpoint)
         rpath = self._resume_path()
         opt_state = None
@@ -408,12 +407,48 @@ class Trainer:
             if main:
                 copy_init_logs(self.init, self.out)
                 print(f"[train] initialised from {self.init}{arn_note} ({lineage['iterations']} iterations)", flush=True)
-        depth_net.to(dev)
-        pose_net.to(dev)
-        arn_step = None
-        if arn is not None:
-            arn.to(dev)
-            arn_step = ARNStep(arn, cfg.v2)
+        return opt_state, lineage, rpath
+
+    def _networks(self, data, state: dict):
+        """((depth net, pose net, ARN or None) on the device, their parameters, the resumed optimizer state, the
+        --init lineage, the resumed checkpoint path): built, then resumed or initialised (_restore)."""
+        cfg = self.cfg
+        depth_net, pose_net = build_networks(cfg)
+        arn = build_arn_for(cfg)  # v2 only; built after the depth/pose nets so their initialisation is V1's
+        if cfg.model.version == "v3" and not getattr(data.train, "has_pseudo", False):
+            raise ConfigError("model.version = v3: the training data has no pseudo depth for its targets "
+                              "(build it with data.build_data and v3.teacher set)")
+        nets = (depth_net, pose_net, arn)
+        params = [p for n in nets if n is not None for p in n.parameters()]
+        opt_state, lineage, rpath = self._restore(depth_net, pose_net, arn, state)
+        for n in nets:
+            if n is not None:
+                n.to(self.device)
+        return nets, params, opt_state, lineage, rpath
+
+    def _progress_bar(self, it: int):
+        from tqdm import tqdm
+
+        return tqdm(total=self.cfg.train.max_iterations, initial=it, desc="train", dynamic_ncols=True,
+                    mininterval=1.0 if os.isatty(2) else 30.0)
+
+    def _stop_reason(self, it: int, elapsed_s: float) -> str | None:
+        """Why training stops after iteration it (agreed by every process), or None: max_iterations, max_minutes
+        (or the caller's deadline), signal (SIGTERM / Ctrl-C)."""
+        cfg, dist_info, dev = self.cfg, self.dist, self.device
+        stop = it >= cfg.train.max_iterations
+        timeup = cfg.train.max_minutes > 0 and elapsed_s >= cfg.train.max_minutes * 60
+        timeup = timeup or (self.deadline is not None and time.monotonic() >= self.deadline)
+        sig = any_true(self._stop_signal, dist_info, dev)
+        timeup = any_true(timeup, dist_info, dev)
+        if stop or timeup or sig:
+            return "max_iterations" if stop else ("max_minutes" if timeup else "signal")
+        return None
+
+    def _optimizer(self, params, opt_state, depth_net, pose_net, arn_step):
+        """Adam over params (its resumed state applied, at the config's learning rate) and the models to run:
+        DistributedDataParallel wrappers in a multi-process run. Returns (opt, depth, pose, arn step or None)."""
+        cfg, dist_info, dev = self.cfg, self.dist, self.device
         opt = torch.optim.Adam(params, lr=cfg.optim.lr, betas=(cfg.optim.beta1, cfg.optim.beta2),
                                weight_decay=cfg.optim.weight_decay)
         if opt_state is not None:
@@ -429,6 +464,105 @@ class Trainer:
             a_model = DDP(arn_step, device_ids=ids) if arn_step is not None else None
         else:
             d_model, p_model, a_model = depth_net, pose_net, arn_step
+        return opt, d_model, p_model, a_model
+
+    def _step(self, models, nets, batch, opt, params, it: int):
+        """One optimisation step on a batch: (losses, whether it was applied). A non-finite loss or gradient (in any
+        process) skips it."""
+        cfg, dist_info, dev = self.cfg, self.dist, self.device
+        d_model, p_model, a_model = models
+        d_model.train()
+        p_model.train()
+        if a_model is None and cfg.model.version == "v1":
+            loss, _ = forward_snippet(d_model, p_model, batch, cfg, dev)
+        else:
+            if a_model is not None:
+                a_model.train()
+            loss, _ = forward_snippet(d_model, p_model, batch, cfg, dev, arn=a_model,
+                                      generator=step_generator(cfg.train.seed, it, dist_info.rank))
+        ok = all_true(bool(torch.isfinite(loss["total"]).item()), dist_info, dev)
+        opt.zero_grad(set_to_none=True)
+        if ok:
+            loss["total"].backward()
+            ok = all(losses_mod.gradients_finite(n) for n in nets if n is not None)
+            ok = all_true(ok, dist_info, dev)
+        if ok:
+            if cfg.optim.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip)
+            opt.step()
+        else:
+            opt.zero_grad(set_to_none=True)
+        return loss, ok
+
+    def _loader(self, data, sampler, it: int, per_epoch: int):
+        """(epoch, DataLoader) that goes on from iteration it (the sampler starts at its position in the epoch)."""
+        cfg = self.cfg
+        bs = cfg.optim.batch_size
+        epoch, pos = divmod(it, per_epoch)
+        sampler.set_epoch(epoch)
+        sampler.set_start(pos * bs)
+        return epoch, DataLoader(data.train, batch_size=bs, sampler=sampler, collate_fn=collate,
+                                 num_workers=cfg.train.num_workers, drop_last=True,
+                                 pin_memory=self.device.type == "cuda", persistent_workers=False)
+
+    def _skipped_step(self, it: int, bad_in_row: int, last_ckpt_it: int) -> None:
+        """A step skipped for a non-finite loss or gradient: logged; max_bad_steps in a row stop the training."""
+        if self.dist.is_main:
+            append_jsonl(self.out / METRICS_NAME, {"type": "skip", "iteration": it + 1,
+                                                   "reason": "non-finite loss or gradient"})
+        if bad_in_row >= self.cfg.train.max_bad_steps:
+            raise PseudoRGBDError(
+                f"training diverged: {bad_in_row} consecutive non-finite losses/gradients at iteration "
+                f"{it + 1} (lower optim.lr or set optim.grad_clip); last good checkpoint: "
+                f"{self.out / CKPT_NAME} (iteration {max(last_ckpt_it, 0)})")
+
+    def _save_checkpoint(self, nets, opt, lineage, it: int, metrics: dict, elapsed_s: float, skipped: int) -> None:
+        """OUT/checkpoint: the weights (and the ARN's), optimizer, iteration, metrics, elapsed time, --init lineage."""
+        depth_net, pose_net, arn = nets
+        extra = {"arn": arn.state_dict()} if arn is not None else {}
+        if lineage:
+            extra["init"] = lineage
+        ckpt_io.save_checkpoint(
+            self.out / CKPT_NAME, depth_net, pose_net, self.cfg.to_dict(), it, metrics, optimizer=opt.state_dict(),
+            train_state={"elapsed_s": elapsed_s, "skipped_steps": skipped, "world_size": self.dist.world_size},
+            **extra)
+
+    def _log_end(self, depth_net, data, it: int, stop_reason: str, elapsed_s: float, skipped: int) -> None:
+        """The last preview and the 'end' line of metrics.jsonl."""
+        if self.cfg.train.preview_every > 0:
+            self._preview(depth_net, data, it)
+        if self.dist.is_main:
+            append_jsonl(self.out / METRICS_NAME, {"type": "end", "iteration": it, "reason": stop_reason,
+                                                   "elapsed_s": round(elapsed_s, 1), "skipped_steps": skipped})
+
+    def _log_train(self, it: int, epoch: int, loss: dict, opt, sps: float, elapsed_s: float, skipped: int,
+                   pbar) -> None:
+        """A 'train' line of metrics.jsonl, and the progress bar's expected end and postfix."""
+        cfg = self.cfg
+        rec = {"type": "train", "iteration": it, "epoch": epoch, **{k: float(v.detach()) for k, v in loss.items()},
+               "lr": opt.param_groups[0]["lr"], "samples_per_s": round(sps, 3), "elapsed_s": round(elapsed_s, 1),
+               "skipped_steps": skipped}
+        append_jsonl(self.out / METRICS_NAME, rec)
+        if pbar is not None:
+            pbar.total = max(it, expected_iterations(it, cfg.train.max_iterations, cfg.train.max_minutes, elapsed_s,
+                                                     sps / (cfg.optim.batch_size * self.dist.world_size)))
+            pbar.set_postfix(loss=f"{rec['total']:.4f}", sps=f"{sps:.2f}", refresh=False)
+
+    def run(self) -> TrainResult:
+        cfg, dist_info, dev = self.cfg, self.dist, self.device
+        torch.set_num_threads(max(1, cfg.train.num_threads))
+        seed_everything(cfg.train.seed)
+        main = dist_info.is_main
+        if main:
+            self.out.mkdir(parents=True, exist_ok=True)
+        data = self._data or build_data(cfg, dist_info.rank)
+        if main and self.show_progress:
+            print(f"[train] {data.description}; device {dev}, world size {dist_info.world_size}", flush=True)
+
+        state = {"iteration": 0, "elapsed_s": 0.0, "skipped_steps": 0, "metrics": {}}
+        (depth_net, pose_net, arn), params, opt_state, lineage, rpath = self._networks(data, state)
+        arn_step = ARNStep(arn, cfg.v2) if arn is not None else None
+        opt, d_model, p_model, a_model = self._optimizer(params, opt_state, depth_net, pose_net, arn_step)
         if main:
             cfg.dump_yaml(self.out / "config.yaml")
 
@@ -448,14 +582,9 @@ class Trainer:
         last_val_it = int(state["metrics"].get("iteration", -1))  # metrics stored in a resumed checkpoint
         stop_reason = "max_iterations"
         last_ckpt_it = it if rpath is not None else -1
-        rate_t, rate_it = time.time(), it
+        rate = _Rate(it, bs * dist_info.world_size)
         sps = 0.0
-        pbar = None
-        if main and self.show_progress:
-            from tqdm import tqdm
-
-            pbar = tqdm(total=cfg.train.max_iterations, initial=it, desc="train", dynamic_ncols=True,
-                        mininterval=1.0 if os.isatty(2) else 30.0)
+        pbar = self._progress_bar(it) if main and self.show_progress else None
 
         def elapsed() -> float:
             return elapsed0 + (time.time() - t0)
@@ -463,14 +592,7 @@ class Trainer:
         def save(metrics):
             nonlocal last_ckpt_it
             if main:
-                extra = {"arn": arn.state_dict()} if arn is not None else {}
-                if lineage:
-                    extra["init"] = lineage
-                ckpt_io.save_checkpoint(
-                    self.out / CKPT_NAME, depth_net, pose_net, cfg.to_dict(), it, metrics,
-                    optimizer=opt.state_dict(),
-                    train_state={"elapsed_s": elapsed(), "skipped_steps": skipped, "world_size": dist_info.world_size},
-                    **extra)
+                self._save_checkpoint((depth_net, pose_net, arn), opt, lineage, it, metrics, elapsed(), skipped)
             last_ckpt_it = it
 
         try:
@@ -479,66 +601,23 @@ class Trainer:
             else:
                 stop_reason = None
             while stop_reason is None:
-                epoch, pos = divmod(it, per_epoch)
-                sampler.set_epoch(epoch)
-                sampler.set_start(pos * bs)
-                loader = DataLoader(data.train, batch_size=bs, sampler=sampler, collate_fn=collate,
-                                    num_workers=cfg.train.num_workers, drop_last=True,
-                                    pin_memory=dev.type == "cuda", persistent_workers=False)
+                epoch, loader = self._loader(data, sampler, it, per_epoch)
                 for batch in loader:
-                    d_model.train()
-                    p_model.train()
-                    if a_model is None and cfg.model.version == "v1":
-                        loss, _ = forward_snippet(d_model, p_model, batch, cfg, dev)
-                    else:
-                        if a_model is not None:
-                            a_model.train()
-                        loss, _ = forward_snippet(d_model, p_model, batch, cfg, dev, arn=a_model,
-                                                  generator=step_generator(cfg.train.seed, it, dist_info.rank))
-                    ok = all_true(bool(torch.isfinite(loss["total"]).item()), dist_info, dev)
-                    opt.zero_grad(set_to_none=True)
+                    loss, ok = self._step((d_model, p_model, a_model), (depth_net, pose_net, arn), batch, opt,
+                                          params, it)
                     if ok:
-                        loss["total"].backward()
-                        ok = losses_mod.gradients_finite(depth_net) and losses_mod.gradients_finite(pose_net)
-                        if arn is not None:
-                            ok = ok and losses_mod.gradients_finite(arn)
-                        ok = all_true(ok, dist_info, dev)
-                    if ok:
-                        if cfg.optim.grad_clip > 0:
-                            torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip)
-                        opt.step()
                         bad_in_row = 0
                     else:
-                        opt.zero_grad(set_to_none=True)
                         skipped += 1
                         bad_in_row += 1
-                        if main:
-                            append_jsonl(self.out / METRICS_NAME, {"type": "skip", "iteration": it + 1,
-                                                                   "reason": "non-finite loss or gradient"})
-                        if bad_in_row >= cfg.train.max_bad_steps:
-                            raise PseudoRGBDError(
-                                f"training diverged: {bad_in_row} consecutive non-finite losses/gradients at iteration "
-                                f"{it + 1} (lower optim.lr or set optim.grad_clip); last good checkpoint: "
-                                f"{self.out / CKPT_NAME} (iteration {max(last_ckpt_it, 0)})")
+                        self._skipped_step(it, bad_in_row, last_ckpt_it)
                     it += 1
                     if pbar is not None:
                         pbar.update(1)
                     if it % max(1, cfg.train.log_every) == 0 or it == 1:
-                        now = time.time()
-                        if now > rate_t and it > rate_it:
-                            sps = (it - rate_it) * bs * dist_info.world_size / (now - rate_t)
-                        rate_t, rate_it = now, it
+                        sps = rate.update(it)
                         if main:
-                            rec = {"type": "train", "iteration": it, "epoch": epoch,
-                                   **{k: float(v.detach()) for k, v in loss.items()},
-                                   "lr": opt.param_groups[0]["lr"], "samples_per_s": round(sps, 3),
-                                   "elapsed_s": round(elapsed(), 1), "skipped_steps": skipped}
-                            append_jsonl(self.out / METRICS_NAME, rec)
-                            if pbar is not None:
-                                pbar.total = max(it, expected_iterations(
-                                    it, cfg.train.max_iterations, cfg.train.max_minutes, elapsed(),
-                                    sps / (bs * dist_info.world_size)))
-                                pbar.set_postfix(loss=f"{rec['total']:.4f}", sps=f"{sps:.2f}", refresh=False)
+                            self._log_train(it, epoch, loss, opt, sps, elapsed(), skipped, pbar)
                     if cfg.train.preview_every > 0 and it % cfg.train.preview_every == 0:
                         self._preview(depth_net, data, it)
                     if cfg.train.val_every > 0 and it % cfg.train.val_every == 0:
@@ -546,28 +625,18 @@ class Trainer:
                         last_val_it = it
                     if cfg.train.ckpt_every > 0 and it % cfg.train.ckpt_every == 0:
                         save(state["metrics"])
-                    stop = it >= cfg.train.max_iterations
-                    timeup = cfg.train.max_minutes > 0 and elapsed() >= cfg.train.max_minutes * 60
-                    timeup = timeup or (self.deadline is not None and time.monotonic() >= self.deadline)
-                    sig = any_true(self._stop_signal, dist_info, dev)
-                    timeup = any_true(timeup, dist_info, dev)
-                    if stop or timeup or sig:
-                        stop_reason = "max_iterations" if stop else ("max_minutes" if timeup else "signal")
+                    stop_reason = self._stop_reason(it, elapsed())
+                    if stop_reason is not None:
                         break
             # end of training: sync BN buffers, validate, checkpoint
-            broadcast_module(depth_net, dist_info)
-            broadcast_module(pose_net, dist_info)
-            if arn is not None:
-                broadcast_module(arn, dist_info)
+            for net in (depth_net, pose_net, arn):
+                if net is not None:
+                    broadcast_module(net, dist_info)
             if it > 0 and last_val_it != it:
                 state["metrics"] = self._validate(depth_net, pose_net, data, it, elapsed())
             if last_ckpt_it != it:
                 save(state["metrics"])
-            if cfg.train.preview_every > 0:
-                self._preview(depth_net, data, it)
-            if main:
-                append_jsonl(self.out / METRICS_NAME, {"type": "end", "iteration": it, "reason": stop_reason,
-                                                       "elapsed_s": round(elapsed(), 1), "skipped_steps": skipped})
+            self._log_end(depth_net, data, it, stop_reason, elapsed(), skipped)
         finally:
             if pbar is not None:
                 if stop_reason == "max_minutes":  # the budget's end is the bar's end
