@@ -37,7 +37,6 @@ log = logging.getLogger(__name__)
 class DenseConfig:
     """TSDF settings; the SLAM YAML's ``dense:`` section uses exactly these names (plus ``preset``)."""
 
-    enabled: bool = True
     voxel_size: float = 0.02  # m, voxel edge length
     sdf_trunc: float = 0.08  # m, TSDF truncation distance (>= 2 voxels is sensible)
     depth_min: float = 0.1  # m, nearer depths are ignored

@@ -27,9 +27,9 @@ class SlamConfig:
     depth_edge_radius: int = 0  # keypoint depth invalid when its (2r+1)^2 window spans a depth edge (0 = off)
     depth_edge_ratio: float = 1.1  # ... i.e. max/min depth in the window above this ratio (or a hole in it)
     # --- ORB features
-    n_features: int = 1000
-    scale_factor: float = 1.2
-    n_levels: int = 8
+    n_features: int = 1000  # ORB keypoints per frame (ORB-SLAM2 nFeatures)
+    scale_factor: float = 1.2  # scale between pyramid levels (ORB-SLAM2 scaleFactor)
+    n_levels: int = 8  # pyramid levels (ORB-SLAM2 nLevels)
     fast_threshold: int = 7  # FAST threshold of the candidate detection (ORB-SLAM2 minThFAST)
     candidate_factor: float = 2.5  # detect candidate_factor*n_features corners, keep n_features spread over the grid
     grid_cell: int = 32  # cell size (pixels at each level) of the spreading grid

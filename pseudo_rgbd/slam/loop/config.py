@@ -24,7 +24,7 @@ class LoopConfig:
     """Thresholds of place recognition, loop verification / correction and relocalisation."""
 
     # --- place recognition
-    loop_closing: bool = True
+    loop_closing: bool = True  # detect and correct loops (run --no-loop turns it off; relocalisation stays on)
     vocabulary: str = ""  # .npz vocabulary; "" = the shipped models/vocab/orb_k10_L5.npz
     min_keyframes: int = 10  # no loop detection before the map has this many keyframes (ORB-SLAM2: 10)
     min_gap_after_loop: int = 10  # keyframes between two loop closures (ORB-SLAM2: 10)

@@ -329,7 +329,7 @@ class VerifyParams:
     bow_ratio: float = 0.75  # SearchByBoW ratio for loop detection (ORB-SLAM2 0.75)
     bow_max_dist: int = 50  # TH_LOW
     bf_ratio: float = 0.8  # brute-force Lowe ratio
-    bf_max_dist: int = 80
+    bf_max_dist: int = 80  # brute-force matches farther than this Hamming distance are dropped
     min_matches: int = 20  # matches with 3D on both sides needed to try RANSAC (ORB-SLAM2: 20)
     min_ransac_inliers: int = 20  # RANSAC inliers before the guided search (Sim3Solver minInliers 20)
     guided_radius: float = 10.0  # px window of the guided search by projection (ORB-SLAM2 SearchByProjection 10)
