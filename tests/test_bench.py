@@ -3,6 +3,7 @@ trajectory beside it, resume), and a folder suite on generated TUM folders run t
 
 import json
 
+import numpy as np
 import pytest
 
 import pseudo_rgbd.synth as synth
@@ -58,3 +59,24 @@ def test_bench_kitti_on_a_generated_kitti_layout_street(tmp_path):
     assert row["name"] == "03" and row["frames"] == 120 and row["published"] == []
     assert row["segments"] > 0 and row["t_err"] is not None  # 120 m of road: a complete 100 m segment
     assert row["ate"] < 5.0  # metres over 120 m (measured 1.65 m with models/kitti at 416x128)
+
+
+def test_bench_kitti_with_the_generators_exact_depth(tmp_path):
+    """The generated KITTI layout carries its exact depth (depth_0/, metres x 256): --depth sensor runs on it, and
+    the KITTI reader gives back the generator's depth to the PNG's resolution."""
+    from pseudo_rgbd.io.sequences import KITTI_DEPTH_FACTOR, open_sequence
+
+    root = tmp_path / "kitti"
+    assert main(["synth", "street", "--format", "kitti", "--out", str(root), "--frames", "120", "--size", "416x128",
+                 "--seq", "04"]) == 0
+    seq = open_sequence(str(root / "sequences" / "04"))
+    assert seq.has_depth()
+    d = seq[7].depth
+    ref = synth.generate("street", 120, 416, 128)[7].depth
+    ok = (ref > 0) & (ref < 65535 / KITTI_DEPTH_FACTOR)
+    assert d.dtype == np.float32 and ok.mean() > 0.5 and np.abs(d[ok] - ref[ok]).max() <= 0.5 / KITTI_DEPTH_FACTOR + 1e-4
+    out = tmp_path / "bench"
+    assert main(["bench", "kitti", "--root", str(root), "--depth", "sensor", "--out", str(out)]) == 0
+    row = json.loads((out / "report.json").read_text())["rows"][0]
+    assert row["frames"] == 120 and row["t_err"] is not None
+    assert row["t_err"] < 2.0 and row["ate"] < 1.0  # exact metric depth, 6-DoF alignment (model-free run)

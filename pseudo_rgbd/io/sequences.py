@@ -34,6 +34,7 @@ VIDEO_EXTS = (".mp4", ".avi", ".mkv", ".mov", ".m4v", ".webm")
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp")
 DEFAULT_FPS = 30.0  # timestamps of an image folder / video without a usable fps
 KITTI_FPS = 10.0  # KITTI odometry frame rate, used when times.txt is missing or short
+KITTI_DEPTH_FACTOR = 256.0  # depth_N/ PNG units per metre (the KITTI depth benchmark's 16-bit scale)
 SEVENSCENES_FPS = 30.0  # 7-Scenes has no timestamps: index / 30 s
 TUM_MAX_DT = 0.02  # s, max |t_rgb - t_depth| to associate (TUM associate.py default)
 TUM_GT_MAX_GAP = 0.1  # s, max gap between the two ground-truth samples interpolated around a frame
@@ -271,7 +272,9 @@ class KittiSequence(_LazySequence):
 
     Frames are the images present (times.txt and the pose file may list more). Timestamps from
     times.txt (by image number), else number / 10. Camera: --calib, else calib.txt (P2 for image_2,
-    P0 for image_0). Ground truth: ``../../poses/XX.txt`` (poses of the left grey camera cam0).
+    P0 for image_0). Ground truth: ``../../poses/XX.txt`` (poses of the left grey camera cam0). Depth, where a
+    ``depth_N/`` folder sits beside ``image_N/`` (the generator writes one; KITTI itself has none): 16-bit PNGs of
+    the same names, metres x KITTI_DEPTH_FACTOR, 0 = none, for ``--depth sensor``.
     """
 
     def __init__(self, path: str | Path, calib: str | Path | None = None, image_dir: str | None = None):
@@ -300,6 +303,12 @@ class KittiSequence(_LazySequence):
         self.times = self._read_times(seq / "times.txt")
         self.poses_file = seq.parent.parent / "poses" / f"{seq.name}.txt"
         self._poses = _read_kitti_poses(self.poses_file) if self.poses_file.is_file() else None
+        depth_dir = seq / f"depth_{cam_id}"
+        self.depth_dir = depth_dir if depth_dir.is_dir() else None
+
+    def has_depth(self) -> bool:
+        """A depth_N/ folder beside the images (a frame without its depth PNG is tracked without depth)."""
+        return self.depth_dir is not None
 
     def _read_times(self, f: Path) -> np.ndarray | None:
         if not f.is_file():
@@ -333,7 +342,10 @@ class KittiSequence(_LazySequence):
         if img is None:
             raise _UnreadableFrame(f"{self.files[i]}: frame {i} cannot be read as an image; skipped")
         _check_frame_size(img, self.size, f"{self.files[i]} (frame {i})")
-        return FrameData(index=i, timestamp=self._time(i), image=img, pose_gt=self._pose(i))
+        depth = None
+        if self.depth_dir is not None:
+            depth = _read_depth(self.depth_dir / self.files[i].name, KITTI_DEPTH_FACTOR, self.size)
+        return FrameData(index=i, timestamp=self._time(i), image=img, depth=depth, pose_gt=self._pose(i))
 
     def gt_poses(self) -> np.ndarray | None:
         """(N,4,4) T_wc of the selected frames (NaN rows beyond the pose file), or None without poses."""

@@ -6,9 +6,10 @@ depth.txt, groundtruth.txt (``t tx ty tz qx qy qz qw``), cam.yaml (plain YAML, w
 depth_factor defaults to 5000 (TUM) for the room and 256 for the street (5000 would cap depth
 at 13.1 m); depths beyond 65535/depth_factor are written as 0.
 Video folder: video.mp4 (mp4v), cam.yaml, groundtruth.txt. Stamps are i / fps (6 decimals).
-KITTI odometry layout (``write_kitti_layout``): ROOT/sequences/NN/image_0/%06d.png (grey), calib.txt (P0..P3: a
-stereo pair of KITTI_BASELINE m), times.txt, and ROOT/poses/NN.txt (T_wc relative to the first frame), as
-`bench kitti` and the KITTI reader take them.
+KITTI odometry layout (``write_kitti_layout``): ROOT/sequences/NN/image_0/%06d.png (grey), depth_0/%06d.png (the
+exact depth, uint16 metres x 256 as the KITTI depth benchmark stores it, 0 beyond 255.99 m; for `--depth sensor`),
+calib.txt (P0..P3: a stereo pair of KITTI_BASELINE m), times.txt, and ROOT/poses/NN.txt (T_wc relative to the first
+frame), as `bench kitti` and the KITTI reader take them.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from tqdm import tqdm
 
 from ..camera.calib import write_plain_yaml
 from ..errors import SequenceError
+from ..io.sequences import KITTI_DEPTH_FACTOR
 from ..io.trajectory import Trajectory, write_tum
 from ..io.video import even_size
 from ..io.video import write_video as _write_frames
@@ -140,6 +142,7 @@ def write_kitti_layout(seq: "SynthSequence", root: str | Path, name: str = "00",
 
     seq_dir = Path(root) / "sequences" / name
     (seq_dir / "image_0").mkdir(parents=True, exist_ok=True)
+    (seq_dir / "depth_0").mkdir(exist_ok=True)
     c = seq.camera
     K = c.K
     rows = []
@@ -153,6 +156,9 @@ def write_kitti_layout(seq: "SynthSequence", root: str | Path, name: str = "00",
         gray = cv2.cvtColor(f.image, cv2.COLOR_RGB2GRAY)
         if not cv2.imwrite(str(seq_dir / "image_0" / f"{k:06d}.png"), gray):
             raise SequenceError(f"{seq_dir / 'image_0'}: cannot write frame {k}")
+        if f.depth is not None:
+            d = np.where(np.isfinite(f.depth) & (f.depth > 0), f.depth, 0.0) * KITTI_DEPTH_FACTOR
+            cv2.imwrite(str(seq_dir / "depth_0" / f"{k:06d}.png"), np.where(d < 65535, np.rint(d), 0).astype(np.uint16))
         stamps.append(_stamp(seq, f.index))
     (seq_dir / "times.txt").write_text("".join(f"{t:.6e}\n" for t in stamps))
     gt = seq.gt_poses()
