@@ -203,8 +203,7 @@ class LocalMapping:
         nbrs = [m.keyframes[k] for k in kf.best_covisibles(self.cfg.fuse_neighbors) if not m.keyframes[k].bad]
         if not nbrs:
             return
-        cand = np.unique(np.concatenate([n.mp for n in nbrs]))
-        self._fuse(kf, cand[cand >= 0])
+        self._fuse(kf, m.points.distinct_ids([n.mp for n in nbrs]))
         own = kf.mp[kf.mp >= 0]
         for n in nbrs:
             self._fuse(n, own)
@@ -224,8 +223,7 @@ class LocalMapping:
         max_points = cfg.ba_max_points if max_points is None else max_points
         if len(local) < 2 and kf.id == 0:
             return None
-        ids = np.unique(np.concatenate([m.keyframes[k].mp for k in local]))
-        ids = ids[ids >= 0]
+        ids = pts.distinct_ids([m.keyframes[k].mp for k in local])
         ids = ids[~pts.bad[ids]]
         if len(ids) == 0:
             return None

@@ -62,6 +62,14 @@ class MapPoints:
         self.n += m
         return ids
 
+    def distinct_ids(self, id_arrays) -> np.ndarray:
+        """Sorted distinct point ids >= 0 in the given arrays (e.g. keyframes' ``mp``): np.unique of their
+        concatenation, by a mask over the points instead of a sort."""
+        mask = np.zeros(self.n, bool)
+        for a in id_arrays:
+            mask[a[a >= 0]] = True
+        return np.flatnonzero(mask)
+
     def good_ids(self) -> np.ndarray:
         return np.flatnonzero(~self.bad[: self.n])
 

@@ -40,17 +40,18 @@ class KeypointGrid:
         qu, qv = q_uv[:, 0], q_uv[:, 1]
         b_lo = np.floor((qv - r) / self.band)
         b_hi = np.floor((qv + r) / self.band)
-        nb = int((b_hi - b_lo).max()) + 1
+        span = b_hi - b_lo  # bands after the first one that each query's window reaches
+        nb = int(span.max()) + 1
         q_all, lo_all, cnt_all = [], [], []
         qidx = np.arange(n)
         for o in range(nb):
-            b = b_lo + o
-            ok = b <= b_hi
-            lo = np.searchsorted(self.skey, b * _BIG + qu - r, "left")
-            hi = np.searchsorted(self.skey, b * _BIG + qu + r, "right")
-            c = np.where(ok, hi - lo, 0)
+            sel = qidx if o == 0 else qidx[span >= o]  # only the queries whose window reaches band b_lo + o
+            b = b_lo[sel] + o
+            lo = np.searchsorted(self.skey, b * _BIG + qu[sel] - r[sel], "left")
+            hi = np.searchsorted(self.skey, b * _BIG + qu[sel] + r[sel], "right")
+            c = hi - lo
             m = c > 0
-            q_all.append(qidx[m]); lo_all.append(lo[m]); cnt_all.append(c[m])
+            q_all.append(sel[m]); lo_all.append(lo[m]); cnt_all.append(c[m])
         q = np.concatenate(q_all); lo = np.concatenate(lo_all); cnt = np.concatenate(cnt_all)
         total = int(cnt.sum())
         if total == 0:

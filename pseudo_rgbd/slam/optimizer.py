@@ -90,6 +90,8 @@ def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarr
     Xw = np.ascontiguousarray(Xw, dtype=np.float64)
     J = np.zeros((3, n, 6))  # d(u, v, uR)/d(dt, dw), filled in place (no per-iteration allocations)
     J2 = J.reshape(-1, 6)  # the same memory as (3n, 6) rows
+    Jw = np.empty((3, n, 6))  # J weighted by the rows' information
+    Jw2 = Jw.reshape(-1, 6)
     e = np.empty((3, n))
 
     def proj(R, t):
@@ -103,10 +105,12 @@ def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarr
         np.multiply(obs[2] - (u - bf * iz), rw, out=e[2])
         return Xc, iz
 
+    at_pose = None  # (Xc, iz) with e, at the current R, t (the classification's projection, reused)
     for rnd in range(rounds):
         robust = rnd < 2
         for _ in range(iters):
-            Xc, iz = proj(R, t)
+            Xc, iz = at_pose if at_pose is not None else proj(R, t)
+            at_pose = None
             ok = inlier & (Xc[2] > 1e-6)
             if np.count_nonzero(ok) < 3:
                 break
@@ -137,10 +141,11 @@ def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarr
             Jr[:, 5] = Ju[:, 5]
             if ur_sigma is not None:
                 Jr *= rw[:, None]
-            W = np.stack([w, w, w * stf])  # (3, n)
-            Jw = (J * W[:, :, None]).reshape(-1, 6)
-            H = Jw.T @ J2
-            g = Jw.T @ e.reshape(-1)
+            np.multiply(J[0], w[:, None], out=Jw[0])
+            np.multiply(J[1], w[:, None], out=Jw[1])
+            np.multiply(J[2], (w * stf)[:, None], out=Jw[2])
+            H = Jw2.T @ J2
+            g = Jw2.T @ e.reshape(-1)
             H[np.diag_indices(6)] += 1e-9 + 1e-6 * np.diag(H)
             try:
                 dx = np.linalg.solve(H, g)
@@ -151,7 +156,8 @@ def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarr
             t = dR @ t + dx[:3]
             if np.abs(dx).max() < 1e-6:
                 break
-        Xc, _ = proj(R, t)
+        at_pose = proj(R, t)
+        Xc = at_pose[0]
         c2 = np.einsum("ij,ij->j", e, e) * inv_sigma2
         inlier = (c2 <= th) & (Xc[2] > 0)
         if np.count_nonzero(inlier) < 10:

@@ -379,13 +379,13 @@ class Tracker:
         with self.map.lock:
             self._update_local_keyframes(f)
             if self.local_kfs:
-                cand = np.unique(np.concatenate([kf.mp for kf in self.local_kfs]))
-                cand = cand[cand >= 0]
+                cand = pts.distinct_ids([kf.mp for kf in self.local_kfs])
                 cand = cand[~pts.bad[cand]]
             else:
                 cand = np.zeros(0, np.int64)
-            matched = f.mp[f.mp >= 0]
-            cand = cand[~np.isin(cand, matched)]
+            matched = np.zeros(pts.n, bool)
+            matched[f.mp[f.mp >= 0]] = True
+            cand = cand[~matched[cand]]
             P = pts.pos[cand]
             D = pts.desc[cand]
             N = pts.normal[cand]

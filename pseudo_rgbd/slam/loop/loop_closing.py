@@ -404,8 +404,7 @@ class Relocalizer:
             pids = np.where(has, kf.mp, -1)
             # local map points of the best covisibles for the guided search
             nb = [m.keyframes[k] for k in kf.best_covisibles(10) if not m.keyframes[k].bad]
-            ids = np.unique(np.concatenate([o.mp for o in nb])) if nb else np.zeros(0, np.int64)
-            ids = ids[ids >= 0]
+            ids = pts.distinct_ids([o.mp for o in nb])
             ids = ids[~pts.bad[ids]]
             ids = ids[~np.isin(ids, kf.mp)]
             local_X, local_d = pts.pos[ids].copy(), pts.desc[ids].copy()
