@@ -64,3 +64,17 @@ def test_global_ba_refits_every_keyframe_of_the_segment():
     assert system.local_mapping.n_global_ba == 1
     # a loop corrected meanwhile (epoch changed): the result is discarded
     assert not system.local_mapping.global_ba(kfs[-1], system.closer.epoch - 1)
+
+
+def test_distinct_ids_equal_np_unique_of_the_valid_ids():
+    from pseudo_rgbd.slam.map_point import MapPoints
+
+    rng = np.random.default_rng(3)
+    pts = MapPoints(16)
+    pts.add(rng.normal(size=(500, 3)), np.zeros((500, 32), np.uint8), np.tile([0.0, 0, 1], (500, 1)), np.ones(500),
+            np.zeros(500, np.int64), 1.2, 8, 0)
+    arrays = [rng.integers(-1, 500, 300) for _ in range(7)]
+    ref = np.unique(np.concatenate(arrays))
+    got = pts.distinct_ids(arrays)
+    assert np.array_equal(got, ref[ref >= 0]) and got.dtype == np.int64
+    assert len(pts.distinct_ids([])) == 0
