@@ -151,7 +151,7 @@ def test_the_slam_observer_shows_loop_edges_and_a_loaded_map(tmp_path):
 
     from pseudo_rgbd.slam.keyframe import KeyFrame
     from pseudo_rgbd.slam.map import Map
-    from pseudo_rgbd.slam.observers import RerunObserver
+    from pseudo_rgbd.observers import RerunObserver
 
     m = Map()
     for k in range(3):

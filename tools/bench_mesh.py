@@ -6,7 +6,7 @@
 
 Steps (one heavy process at a time, sequentially):
 1. reference mesh: the dataset's own depth + ground-truth poses fused by tools/reference_mesh.py's build(),
-   with DenseConfig.indoor() -- the config the run's DenseObserver uses (slam/observers.py);
+   with DenseConfig.indoor() -- the config the run's DenseObserver uses (pseudo_rgbd/observers.py);
 2. per case (sensor: `--depth sensor`; sensor-color: the same with configs/calib/7scenes-color.yaml; net:
    pseudo-RGBD with --model): `pseudo-rgbd run` with the dense map,
    then (unless --no-fps) the same input again with --no-dense; fps from both run.json files, with the

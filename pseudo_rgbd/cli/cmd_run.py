@@ -146,7 +146,7 @@ def _ground_truth(gt_poses, res, indices=None):
 def run(args) -> int:
     from ..io.live import RealtimeSequence
     from ..slam.run_outputs import JOURNAL_NAME, PoseJournal, write_outputs
-    from ..slam.observers import make_observers
+    from ..observers import make_observers
     from ..slam.system import System
 
     if args.rerun_url and args.rerun != "connect":

@@ -1,10 +1,11 @@
-"""Adapters that feed SLAM output to the dense TSDF worker and the Rerun logger (SlamObserver hooks)."""
+"""Adapters that feed SLAM output to the dense TSDF worker and the Rerun logger (SlamObserver hooks). The app
+layer: slam/ knows nothing of dense/ and viz/; `run` (cli/cmd_run.py) wires them together here."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from .system import SlamObserver
+from .slam.system import SlamObserver
 
 
 class DenseObserver(SlamObserver):
@@ -17,8 +18,8 @@ class DenseObserver(SlamObserver):
     name = "dense map"
 
     def __init__(self, camera, out_dir: Path, driving: bool, metres_per_unit: float = 1.0):
-        from ..dense.tsdf import DenseConfig
-        from ..dense.worker import DenseWorker
+        from .dense.tsdf import DenseConfig
+        from .dense.worker import DenseWorker
 
         cfg = DenseConfig.driving() if driving else DenseConfig.indoor()
         if metres_per_unit != 1.0:
@@ -48,7 +49,7 @@ class RerunObserver(SlamObserver):
     name = "rerun viewer"
 
     def __init__(self, mode: str, out_dir: Path, url: str | None):
-        from ..viz.rerun_logger import RerunLogger
+        from .viz.rerun_logger import RerunLogger
 
         self.logger = RerunLogger(mode=mode, out_dir=out_dir, url=url)
 
