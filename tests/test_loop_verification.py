@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from pseudo_rgbd.geometry.transforms import inv_T, make_T, rotation_angle, so3_exp
-from pseudo_rgbd.slam.loop.verification import (KeyframeFeatures, RansacParams, VerifyParams, match_bruteforce,
-                                                match_by_bow, ransac_rigid, verify_loop)
+from pseudo_rgbd.features import match_bruteforce
+from pseudo_rgbd.slam.loop.verification import (KeyframeFeatures, RansacParams, VerifyParams, match_by_bow,
+                                                ransac_rigid, verify_loop)
 
 K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
 SIZE = (640, 480)

@@ -60,7 +60,7 @@ def match_pairs(seq: Sequence, gap: int = 10, step: int = 15, n_features: int = 
     cam = seq.camera
     if len(seq) <= gap:
         raise TrajectoryError(f"sequence {seq.path}: {len(seq)} frames, fewer than gap + 1 = {gap + 1}")
-    from ..slam.loop.verification import match_bruteforce
+    from ..features import match_bruteforce
 
     orb = cv2.ORB_create(n_features)
     starts = range(0, len(seq) - gap, step)

@@ -15,9 +15,10 @@ from typing import Callable
 import cv2
 import numpy as np
 
+from ...features import match_bruteforce
 from ...geometry.transforms import inv_T, make_T
 from .database import Covisibility, KeyframeDatabase
-from .verification import distinct_count, match_bruteforce, match_by_bow, match_by_projection
+from .verification import distinct_count, match_by_bow, match_by_projection
 from .vocabulary import BowVector
 
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from ...features import match_bruteforce, unique_best
 from ...geometry.transforms import inv_T, make_T, umeyama
 from .vocabulary import _popsum
 
@@ -64,33 +65,6 @@ def hamming_pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return _popsum(np.ascontiguousarray(a).view(np.uint64) ^ np.ascontiguousarray(b).view(np.uint64))
 
 
-def _unique_best(ia: np.ndarray, ib: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Keep one match per ib (the closest)."""
-    o = np.lexsort((ia, d))
-    _, first = np.unique(ib[o], return_index=True)
-    s = np.sort(o[first])
-    return ia[s], ib[s], d[s]
-
-
-def match_bruteforce(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float = 0.8, max_dist: int = 100
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Nearest neighbour of each a in b (cv2.BFMatcher NORM_HAMMING), Lowe ratio test, one a per b.
-
-    Returns (ia, ib, distance)."""
-    z = np.zeros(0, np.int64)
-    if len(desc_a) < 1 or len(desc_b) < 2:
-        return z, z, z
-    bf = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=False)
-    knn = bf.knnMatch(np.ascontiguousarray(desc_a, np.uint8), np.ascontiguousarray(desc_b, np.uint8), k=2)
-    rows = [(m[0].queryIdx, m[0].trainIdx, m[0].distance, m[1].distance) for m in knn if len(m) == 2]
-    if not rows:
-        return z, z, z
-    r = np.asarray(rows, np.float64)
-    ok = (r[:, 2] <= max_dist) & (r[:, 2] < ratio * r[:, 3])
-    ia, ib, d = r[ok, 0].astype(np.int64), r[ok, 1].astype(np.int64), r[ok, 2].astype(np.int64)
-    return _unique_best(ia, ib, d)
-
-
 def match_by_bow(desc_a: np.ndarray, nodes_a: np.ndarray, desc_b: np.ndarray, nodes_b: np.ndarray,
                  ratio: float = 0.75, max_dist: int = 50) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """ORB-SLAM2 SearchByBoW: candidates share a direct-index node; best < ratio x second best and
@@ -119,7 +93,7 @@ def match_by_bow(desc_a: np.ndarray, nodes_a: np.ndarray, desc_b: np.ndarray, no
     d2 = np.where(has2, d[np.minimum(nxt, len(d) - 1)], 1 << 20)
     bd = d[first]
     ok = (bd <= max_dist) & (bd < ratio * d2)
-    return _unique_best(ia[first][ok], ib[first][ok], bd[ok])
+    return unique_best(ia[first][ok], ib[first][ok], bd[ok])
 
 
 def match_by_projection(T_ab: np.ndarray, Xb: np.ndarray, desc_b: np.ndarray, uv_a: np.ndarray,
@@ -161,7 +135,7 @@ def match_by_projection(T_ab: np.ndarray, Xb: np.ndarray, desc_b: np.ndarray, uv
     ok = d[first] <= max_dist
     ib_, ia_, d_ = jb[qi[first][ok]], ka[first][ok], d[first][ok]
     # one b per a
-    ib2, ia2, d2 = _unique_best(ib_, ia_, d_)
+    ib2, ia2, d2 = unique_best(ib_, ia_, d_)
     return ia2, ib2, d2
 
 
