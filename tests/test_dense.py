@@ -9,15 +9,9 @@ import numpy as np
 import pytest
 
 from pseudo_rgbd.camera import Camera
-from pseudo_rgbd.dense import (
-    DenseConfig,
-    DenseWorker,
-    TSDFMap,
-    compare_meshes,
-    consistency_mask,
-    fraction_within,
-)
+from pseudo_rgbd.dense import DenseConfig, DenseWorker, TSDFMap, consistency_mask
 from pseudo_rgbd.errors import ConfigError
+from pseudo_rgbd.eval.mesh import compare_meshes, fraction_within
 from pseudo_rgbd.geometry.transforms import inv_T, make_T, so3_exp
 
 import open3d as o3d

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pseudo_rgbd.cli.main import main
-from pseudo_rgbd.dense import MeshError, evaluate_mesh, load_mesh
+from pseudo_rgbd.eval.mesh import MeshError, evaluate_mesh, load_mesh
 from pseudo_rgbd.errors import TrajectoryError
 from pseudo_rgbd.geometry.transforms import make_T, so3_exp
 from pseudo_rgbd.io.trajectory import Trajectory, write_tum

@@ -103,7 +103,7 @@ def run_case(name: str, seq_path: Path, run_args: list[str], frames: str | None,
 
 
 def mesh_eval(ref_mesh, run_dir: Path, align: str) -> dict:
-    from pseudo_rgbd.dense import evaluate_mesh, load_mesh
+    from pseudo_rgbd.eval.mesh import evaluate_mesh, load_mesh
     from pseudo_rgbd.io.trajectory import read_trajectory
 
     ev = evaluate_mesh(ref_mesh, load_mesh(run_dir / "mesh.ply", "run mesh"),
@@ -114,7 +114,8 @@ def mesh_eval(ref_mesh, run_dir: Path, align: str) -> dict:
 
 def diagnose(ref_mesh, seq_path: Path, run_dir: Path, S: np.ndarray, net_model: Path | None) -> dict:
     """Re-fuse the run's keyframes with GT poses and with the run's own keyframe poses (see module doc)."""
-    from pseudo_rgbd.dense import DenseConfig, TSDFMap, compare_meshes
+    from pseudo_rgbd.dense import DenseConfig, TSDFMap
+    from pseudo_rgbd.eval.mesh import compare_meshes
     from pseudo_rgbd.io.sequences import open_sequence
     from pseudo_rgbd.io.trajectory import read_trajectory
 

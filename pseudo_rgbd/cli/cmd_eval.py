@@ -214,7 +214,7 @@ def _register_mesh(sub) -> None:
 
 
 def _run_mesh(args) -> int:
-    from ..dense.mesh_compare import evaluate_mesh, load_mesh
+    from ..eval.mesh import evaluate_mesh, load_mesh
     from ..io.trajectory import read_trajectory
 
     if (args.ref_traj is None) != (args.est_traj is None):

@@ -188,7 +188,7 @@ def evaluate_mesh(mesh_ref, mesh_est, ref_traj=None, est_traj=None, align: str =
     trajectories the meshes are compared as they are (align must then be 'none' or is reported so).
     """
     from ..errors import TrajectoryError
-    from ..eval.ate import ALIGNMENTS, ate
+    from .ate import ALIGNMENTS, ate
 
     if align not in ALIGNMENTS:
         raise TrajectoryError(f"--align '{align}': expected one of {', '.join(ALIGNMENTS)}")
