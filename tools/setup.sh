@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up pseudo-rgbd on a fresh machine: Debian libusb (open3d needs it), a .venv with the
-# CPU build of torch 2.13.0 and the package with its test extras. Idempotent and quick when done.
+# CPU build of torch 2.13.0 and the package with its test and train extras. Idempotent and quick when done.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -19,7 +19,7 @@ want=$(sha1sum pyproject.toml | cut -d' ' -f1)
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   echo "[setup] installing torch==2.13.0 (CPU) and the package (this takes a few minutes once)"
   .venv/bin/pip install -q torch==2.13.0
-  .venv/bin/pip install -q -e '.[test]'
+  .venv/bin/pip install -q -e '.[test,train]'
   echo "$want" > "$stamp"
 fi
 .venv/bin/python -c "import torch, open3d, gtsam, onnxruntime, cv2, rerun" \

@@ -13,6 +13,7 @@ import sys
 
 from ..errors import PseudoRGBDError
 
+TORCH_EXTRA = "train"  # the optional dependency group with torch (pyproject.toml)
 COMMANDS = ["run", "demo", "train", "adapt", "export", "depth", "eval", "synth", "vocab", "rectify", "map", "bench",
             "calibrate"]
 
@@ -57,6 +58,13 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except PseudoRGBDError as e:
         print(f"pseudo-rgbd {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except ModuleNotFoundError as e:
+        if (e.name or "").split(".")[0] != "torch":
+            raise
+        # torch is the `train` extra: training, adaptation and export need it, running and evaluating do not
+        print(f"pseudo-rgbd {args.command}: error: this needs PyTorch, which is not installed: "
+              f"pip install 'pseudo-rgbd[{TORCH_EXTRA}]' (tools/setup.sh installs it)", file=sys.stderr)
         return 1
     except (FileExistsError, NotADirectoryError, IsADirectoryError, PermissionError) as e:
         # a path given on the command line that is of the wrong kind (an --out that is a file, a file that
