@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from .slam.system import SlamObserver
 
 
@@ -65,8 +67,6 @@ class RerunObserver(SlamObserver):
 
     def on_map_loaded(self, slam_map) -> None:
         """A map loaded with --load-map: its keyframes and points are shown before the first frame."""
-        import numpy as np
-
         with slam_map.lock:
             poses = [k.T_wc for k in slam_map.good_keyframes()]
             good = slam_map.points.good_ids()

@@ -72,7 +72,9 @@ def localize_row(out: Path, seq: str, depth: list[str], kind: str) -> dict:
     idx = np.array([int(round(t * 30)) for t in est2.stamps])  # 7-Scenes stamps: index / 30
     tracked = np.array([i not in lost for i in idx])
     est2_ok = Trajectory(est2.stamps[tracked], est2.poses[tracked])
-    return {"mapping_ate": ate_with(S, gt1, est1), "localized": f"{r2['tracked']}/{r2['frames']}",
+    n_odo = len(r2["stats"].get("odometry_frames", []))
+    return {"mapping_ate": ate_with(S, gt1, est1), "localized": f"{r2['tracked'] - n_odo}/{r2['frames']}",
+            "odometry_frames": n_odo,
             "localized_share": r2["tracked"] / max(r2["frames"], 1), "ate": ate_with(S, gt2, est2_ok),
             "ate_all_frames": ate_with(S, gt2, est2), "fps": r2["fps"], "mapping_fps": r1["fps"]}
 
@@ -144,7 +146,7 @@ def main() -> int:
                   f"1 cm {v['within_1cm']}/{v['keyframes']}, median {100 * v['median_m']:.2f} cm, max "
                   f"{100 * v['max_m']:.2f} cm, {v['fps']:.1f} frames/s |")
         elif k.startswith("localize"):
-            print(f"| {k} | localised {v['localized']}, ATE {v['ate']:.3f} m on the localised frames "
+            print(f"| {k} | localised against the map {v['localized']} (+{v['odometry_frames']} by odometry), ATE {v['ate']:.3f} m on the localised frames "
                   f"({v['ate_all_frames']:.3f} m on all), {v['fps']:.1f} frames/s; mapping run ATE "
                   f"{v['mapping_ate']:.3f} m |")
         else:

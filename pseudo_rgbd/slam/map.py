@@ -128,6 +128,10 @@ class Map:
         kf.covis = {}
         kf.bad = True
 
+    def frame_pose(self, ref_kf: int, T_ref_c: np.ndarray) -> np.ndarray:
+        """T_wc of a frame recorded relative to keyframe ref_kf (-1: before the map existed, T_ref_c is T_wc)."""
+        return self.kf_pose(ref_kf) @ T_ref_c if ref_kf >= 0 else T_ref_c.copy()
+
     def kf_pose(self, kf_id: int) -> np.ndarray:
         """T_wc of a keyframe, following the parents of culled keyframes."""
         T = np.eye(4)

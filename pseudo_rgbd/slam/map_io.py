@@ -33,6 +33,7 @@ MAP_FORMAT_VERSION = 1
 MANIFEST = "map.json"
 ARRAYS = "map.npz"
 CAMERA_KEYS = ("width", "height", "fx", "fy", "cx", "cy")
+POINT_FIELDS = ("pos", "desc", "normal", "dmin", "dmax", "visible", "found", "bad", "first_kf", "color")  # MapPoints
 
 
 @dataclass
@@ -72,8 +73,8 @@ def file_sha256(path: str | Path) -> str:
 
 
 def session_poses(m: Map, s: SessionRecords) -> np.ndarray:
-    """T_wc (R,4,4) of a session's frames at the map's current state (ref_kf -1: the record's own pose)."""
-    return np.stack([m.kf_pose(int(k)) @ T if k >= 0 else T.copy() for k, T in zip(s.ref_kf, s.T_ref_c)]) \
+    """T_wc (R,4,4) of a session's frames at the map's current state (Map.frame_pose)."""
+    return np.stack([m.frame_pose(int(k), T) for k, T in zip(s.ref_kf, s.T_ref_c)]) \
         if len(s.ref_kf) else np.zeros((0, 4, 4))
 
 
@@ -125,9 +126,7 @@ def save_map(out_dir: str | Path, m: Map, camera: Camera, loop_edges, sessions: 
         "kp_depth": cat("depth", (), np.float64), "kp_ur": cat("ur", (), np.float64),
         "kp_mp": cat("mp", (), np.int64),
         "covis": np.array(covis, np.int64).reshape(-1, 3),
-        "pt_pos": pts.pos[:n], "pt_desc": pts.desc[:n], "pt_normal": pts.normal[:n], "pt_dmin": pts.dmin[:n],
-        "pt_dmax": pts.dmax[:n], "pt_visible": pts.visible[:n], "pt_found": pts.found[:n], "pt_bad": pts.bad[:n],
-        "pt_first_kf": pts.first_kf[:n], "pt_color": pts.color[:n],
+        **{f"pt_{name}": getattr(pts, name)[:n] for name in POINT_FIELDS},
         "pt_obs": np.array(obs, np.int64).reshape(-1, 3),
         "loop_pair": np.array([(a, b) for a, b, _ in loop_edges], np.int64).reshape(-1, 2),
         "loop_T": np.array([T for _, _, T in loop_edges], np.float64).reshape(-1, 4, 4),
@@ -199,7 +198,7 @@ def load_map(map_dir: str | Path) -> SavedMap:
     pts = MapPoints(max(int(len(a["pt_pos"])), 16))
     n = len(a["pt_pos"])
     pts.n = n
-    for name in ("pos", "desc", "normal", "dmin", "dmax", "visible", "found", "bad", "first_kf", "color"):
+    for name in POINT_FIELDS:
         getattr(pts, name)[:n] = a[f"pt_{name}"]
     pts.obs = [{} for _ in range(n)]
     for p, k, i in a["pt_obs"].tolist():

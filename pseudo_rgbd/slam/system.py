@@ -463,7 +463,7 @@ class System:
 
     def record_pose(self, rec: FrameRecord) -> np.ndarray:
         """T_wc of a recorded frame: its reference keyframe's current pose times the relative pose (hold map.lock)."""
-        return self.map.kf_pose(rec.ref_kf) @ rec.T_ref_c if rec.ref_kf >= 0 else rec.T_ref_c.copy()
+        return self.map.frame_pose(rec.ref_kf, rec.T_ref_c)
 
     def _worker_errors(self) -> list[tuple[str, BaseException]]:
         return [(n, w.error) for n, w in (("local mapping", self.local_mapping), ("loop closing", self.closer))

@@ -65,7 +65,7 @@ class Tracker:
         self.depth_gain = 1.0
         self.depth_spreads: list[float] = []  # each judged frame's depth disagreement with the map (_check_depth)
         self.localize = False  # track against the map without adding to it: no keyframes, no new segments
-        self._n_all_inliers, self._all_inliers_pose = 0, np.eye(4)  # of the last local-map optimisation
+        self._n_all_inliers, self._all_inliers_T_cw = 0, np.eye(4)  # of the last local-map optimisation
         self.session = 0  # session number given to new keyframes (earlier sessions come from a loaded map)
 
     # ----------------------------------------------------------------------------------------- helpers
@@ -238,7 +238,7 @@ class Tracker:
             # ORB-SLAM2's localisation mode (mbVO): where the saved map has too few points, go on from the last
             # frame's depth points (visual odometry) instead of losing the frame; the map is found again later
             tracked = odometry = True
-            f.T_wc = self._all_inliers_pose
+            f.T_wc = inv_T(self._all_inliers_T_cw)
             n_reloc = self._relocalize_odometry(f, Xw_match)
             if n_reloc:
                 odometry, n_inl, Xw_match = False, n_reloc, self._last_Xw
@@ -420,7 +420,7 @@ class Tracker:
             self._check_depth(f, Xw_match, sel)
         T_cw, inl = self._optimize(f, Xw_match, sel)
         # inliers among map points and the last frame's depth points, and the pose they give (localisation mode)
-        self._n_all_inliers, self._all_inliers_pose = int(inl.sum()), inv_T(T_cw)
+        self._n_all_inliers, self._all_inliers_T_cw = int(inl.sum()), T_cw
         f.outlier[:] = False
         f.outlier[sel[~inl]] = True
         n_map_inl = int(((f.mp[sel] >= 0) & inl).sum())
