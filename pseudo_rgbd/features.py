@@ -7,6 +7,12 @@ import cv2
 import numpy as np
 
 
+def hamming(desc_a: np.ndarray, desc_b: np.ndarray) -> np.ndarray:
+    """Row-wise Hamming distances (M,) between ORB descriptors desc_a[k] and desc_b[k] ((M,32) uint8 each)."""
+    x = np.ascontiguousarray(desc_a, np.uint8).view(np.uint64) ^ np.ascontiguousarray(desc_b, np.uint8).view(np.uint64)
+    return np.bitwise_count(x).sum(axis=1, dtype=np.int64)
+
+
 def unique_best(ia: np.ndarray, ib: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Keep one match per ib (the closest)."""
     o = np.lexsort((ia, d))

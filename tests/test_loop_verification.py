@@ -183,3 +183,17 @@ def test_epipolar_fallback_accepts_a_true_loop_whose_depth_is_too_noisy_for_the_
     fd, _ = _view(Xw[perm], desc, T_wb, rng, depth_noise=0.15)
     r3 = verify_loop(fa, fd, K, SIZE, VerifyParams(matcher="bruteforce"))
     assert r3.n_matches >= 20 and not r3.ok
+
+
+def test_a_candidate_seen_from_exactly_the_same_pixels_is_judged_without_an_exception():
+    """Rendered frames of a camera that did not move give identical pixels; the five-point solver of the
+    depth-free fallback raises on them (cv2 solvePoly), which used to stop loop closing."""
+    rng = np.random.default_rng(3)
+    Xw, desc = _scene(4)
+    T = make_T(so3_exp([0.0, 0.3, 0.0]), [0.2, 0.0, 0.1])
+    fa, _ = _view(Xw, desc, T, rng, noise_px=0.0, depth_noise=0.2)
+    fb, _ = _view(Xw, desc, T, rng, noise_px=0.0, depth_noise=0.2)
+    fb.uv[: len(fa.uv)] = fa.uv[: len(fb.uv)]
+    r = verify_loop(fa, fb, K, SIZE, VerifyParams(matcher="bruteforce", epipolar_fallback=True))
+    # no motion: no epipolar geometry to verify the place by, so the candidate is turned down there
+    assert not r.ok and r.stage == "epipolar", r.stage

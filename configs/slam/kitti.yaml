@@ -68,6 +68,9 @@ reloc_depth_rescale: true
 depth_weight: false
 depth_weight_min_points: 20 # matches with depth needed to judge a frame's depth
 depth_agree_tol: 0.15      # relative depth error beyond which (and beyond 3 spreads) an observation is 2D only
+refine_frames: true        # re-optimise every frame against the final map at the end (see tum.yaml); --deterministic,
+                           # off -> on: KITTI 07 0-159 (models/kitti) 0.436 m / 0.12 deg -> 0.434 / 0.09, a generated
+                           # street (1226x370, seed 11) 1.053 / 0.21 -> 0.945 / 0.10
 jump_factor: 3.0           # run.json pose_jumps: frames whose step from the previous one (final poses) exceeds this x
                            # the median step of the jump_window frames around it (and 0.5 x the run's median step)
 jump_window: 15            # ... frames on each side
@@ -104,6 +107,13 @@ global_ba_follow_points: 20 # a keyframe made during a global BA moves with the 
 # (tum.yaml has 100): KITTI 07 frames 0-159, models/kitti, measured 0.49 / 0.53 m at 10, 1.52 / 0.59 m at 100.
 ba_depth_sigma: 10.0
 sensor_ba_depth_sigma: 1.0 # the same with --depth sensor (metric depth: trusted as ORB-SLAM2 RGB-D)
+# triangulation (ORB-SLAM2 CreateNewMapPoints): a keyframe's keypoints without a map point (far, or without
+# depth: its close depths make points when it is created) are matched along the epipolar lines of its
+# covisible keyframes and triangulated, so far structure and frames without usable depth still add points
+# whose place does not depend on the network depth
+triangulate_neighbors: 10  # covisible keyframes to triangulate with (ORB-SLAM2 RGB-D: 10; 0 = off)
+triangulate_baseline_ratio: 0.01 # skip a neighbour nearer than this x its median scene depth (rotation: no parallax)
+triangulate_min_parallax_deg: 1.0 # the two rays of a new point at least this far apart (ORB-SLAM2: cos 0.9998, 1.15 deg)
 fuse_neighbors: 10         # covisible keyframes fused with a new keyframe (duplicates merged, 0 = off)
 fuse_radius: 3.0           # fusion window factor (px x scale^level)
 cull_found_ratio: 0.25     # cull a recent point found in < 25% of the frames where it was visible

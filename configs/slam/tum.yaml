@@ -63,6 +63,15 @@ reloc_depth_rescale: true
 depth_weight: true
 depth_weight_min_points: 20 # matches with depth needed to judge a frame's depth
 depth_agree_tol: 0.15      # relative depth error beyond which (and beyond 3 spreads) an observation is 2D only
+# refine_frames: at the end, every tracked frame (keyframes' frames too) is re-optimised (2D reprojection,
+# motion-only) against the final positions of the map points it matched (a keyframe's frame: the points the
+# keyframe sees then); fewer than min_inliers of them left: it keeps its pose relative to its keyframe. Tracking
+# saw the points before later local BAs moved them, and a keyframe keeps the pose of the last BA that had it in
+# its window, which later BAs leave inconsistent with its points: the trajectory spiked at every keyframe.
+# --deterministic, one run each, ATE Sim(3) / rotation RPE per frame, off -> on: 7-Scenes 0-999 with a model that
+# never saw it 0.058 m / 0.63 deg -> 0.043 / 0.27, models/7scenes 0.040 / 0.36 -> 0.035 / 0.26; synthetic
+# handheld seed 0 0.027 / 0.22 -> 0.018 / 0.12, seed 5 0.023 / 0.24 -> 0.017 / 0.11. keyframes.tum keeps the BA poses.
+refine_frames: true
 jump_factor: 3.0           # run.json pose_jumps: frames whose step from the previous one (final poses) exceeds this x
                            # the median step of the jump_window frames around it (and 0.5 x the run's median step)
 jump_window: 15            # ... frames on each side
@@ -101,6 +110,13 @@ global_ba_follow_points: 20 # a keyframe made during a global BA moves with the 
 # KITTI 07 at 100 measured 1.52 / 0.59 m against 0.49 / 0.53 m).
 ba_depth_sigma: 100.0
 sensor_ba_depth_sigma: 1.0 # the same with --depth sensor (metric depth: trusted as ORB-SLAM2 RGB-D)
+# triangulation (ORB-SLAM2 CreateNewMapPoints): a keyframe's keypoints without a map point (far, or without
+# depth: its close depths make points when it is created) are matched along the epipolar lines of its
+# covisible keyframes and triangulated, so far structure and frames without usable depth still add points
+# whose place does not depend on the network depth
+triangulate_neighbors: 10  # covisible keyframes to triangulate with (ORB-SLAM2 RGB-D: 10; 0 = off)
+triangulate_baseline_ratio: 0.01 # skip a neighbour nearer than this x its median scene depth (rotation: no parallax)
+triangulate_min_parallax_deg: 1.0 # the two rays of a new point at least this far apart (ORB-SLAM2: cos 0.9998, 1.15 deg)
 fuse_neighbors: 10         # covisible keyframes fused with a new keyframe (duplicates merged, 0 = off)
 fuse_radius: 3.0           # fusion window factor (px x scale^level)
 cull_found_ratio: 0.25     # cull a recent point found in < 25% of the frames where it was visible

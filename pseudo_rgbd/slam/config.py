@@ -53,6 +53,7 @@ class SlamConfig:
     reloc_depth_rescale: bool = True  # network depth: a relocalised frame's depth is scaled to the map (median ratio at its inliers), and later frames by the same gain (off for sensor depth)
     depth_weight: bool = True  # network depth: weight each uR row by the frame's measured depth disagreement with the map (off for sensor depth)
     depth_weight_min_points: int = 20  # ... matches with depth needed to judge a frame's depth
+    refine_frames: bool = True  # at the end, each frame is re-optimised (2D) against the final positions of the points it matched
     jump_factor: float = 3.0  # a frame's step above this x its neighbourhood's median step is listed as a jump
     jump_window: int = 15  # ... the neighbourhood: this many frames on each side
     depth_agree_tol: float = 0.15  # an observation's depth off its map point by more than this (and 3 spreads) is 2D only
@@ -80,6 +81,9 @@ class SlamConfig:
     ba_max_points: int = 3000  # cap on the points in one local BA (the most observed kept)
     ba_depth_sigma: float = 1.0  # local BA, network depth: sigma of the uR (depth) row = this x the level sigma (>1: trust less)
     sensor_ba_depth_sigma: float = 1.0  # the same for sensor depth (--depth sensor)
+    triangulate_neighbors: int = 10  # covisible keyframes a new keyframe triangulates new points with (0 = off)
+    triangulate_baseline_ratio: float = 0.01  # ... skipping those nearer than this x their median scene depth
+    triangulate_min_parallax_deg: float = 1.0  # angle between the two rays of a triangulated point at least
     fuse_neighbors: int = 10  # covisible keyframes whose points are fused with a new keyframe's (0 = off)
     fuse_radius: float = 3.0  # window factor (px x scale^level) of the fusion search (ORB-SLAM2 th=3)
     cull_found_ratio: float = 0.25  # map point culled when found/visible < this
@@ -166,6 +170,9 @@ _VALID = {
     "ba_window": (_at_least(1), "at least 1 keyframe"), "ba_iterations": (_at_least(1), "at least 1 iteration"),
     "ba_max_points": (_at_least(1), "at least 1 point"), "global_ba_max_points": (_at_least(1), "at least 1 point"),
     "ba_depth_sigma": (_above(0), "a positive factor"), "sensor_ba_depth_sigma": (_above(0), "a positive factor"),
+    "triangulate_neighbors": (_at_least(0), "a count >= 0"),
+    "triangulate_baseline_ratio": (_at_least(0), "a ratio >= 0"),
+    "triangulate_min_parallax_deg": (_within(0, 90), "an angle in [0, 90] degrees"),
     "fuse_neighbors": (_at_least(0), "a count >= 0"), "fuse_radius": (_above(0), "a positive factor"),
     "cull_found_ratio": (_within(0, 1), "a ratio in [0, 1]"), "cull_kf_redundant": (_within(0, 1), "a ratio in [0, 1]"),
 }

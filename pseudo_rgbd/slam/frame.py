@@ -25,6 +25,15 @@ def edge_masked_depth(depth: np.ndarray, radius: int, max_ratio: float) -> np.nd
     return np.where(hi <= max_ratio * lo, d, 0).astype(np.float32)
 
 
+def image_colors(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """RGB uint8 (M,3) of image (H,W[,3]) at the nearest pixels of uv (M,2); grey images are repeated."""
+    h, w = image.shape[:2]
+    iu = np.clip(np.rint(uv[:, 0]).astype(np.int64), 0, w - 1)
+    iv = np.clip(np.rint(uv[:, 1]).astype(np.int64), 0, h - 1)
+    img = image if image.ndim == 3 else np.repeat(image[..., None], 3, -1)
+    return img[iv, iu]
+
+
 class Frame:
     """One frame at the tracking resolution.
 
@@ -102,10 +111,4 @@ class Frame:
         return Xc @ self.T_wc[:3, :3].T + self.T_wc[:3, 3]
 
     def colors(self, idx: np.ndarray) -> np.ndarray | None:
-        if self.image is None:
-            return None
-        h, w = self.image.shape[:2]
-        iu = np.clip(np.rint(self.uv[idx, 0]).astype(np.int64), 0, w - 1)
-        iv = np.clip(np.rint(self.uv[idx, 1]).astype(np.int64), 0, h - 1)
-        img = self.image if self.image.ndim == 3 else np.repeat(self.image[..., None], 3, -1)
-        return img[iv, iu]
+        return None if self.image is None else image_colors(self.image, self.uv[idx])

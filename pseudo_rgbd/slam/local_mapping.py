@@ -1,6 +1,6 @@
 """Local mapping (ORB-SLAM2 LocalMapping): per new keyframe, update the points' viewing data and the
-covisibility graph, cull recent map points, run local BA over the covisible window, cull redundant
-keyframes.
+covisibility graph, cull recent map points, triangulate new points with its covisible keyframes, run local
+BA over the covisible window, cull redundant keyframes.
 
 It runs in its own thread. GTSAM holds Python's GIL while it optimises, so by default the local BA
 itself is solved in a worker process (``ba_process``): the thread snapshots the window under the map
@@ -14,8 +14,11 @@ import time
 
 import numpy as np
 
+from ..features import hamming, unique_best
 from ..geometry.transforms import inv_T, make_T, umeyama
+from ..geometry.triangulation import epipolar_distances, fundamental, triangulate
 from .config import SlamConfig
+from .frame import image_colors
 from .keyframe import KeyFrame
 from .loop.pose_graph import correct_points
 from .map import Map
@@ -41,6 +44,7 @@ class LocalMapping:
         self.n_global_ba = 0
         self.n_kf_culled = 0
         self.n_pt_culled = 0
+        self.n_triangulated = 0
         self.closer = None  # loop closer (LoopCloser): gets processed keyframes, is told about culled ones
         if cfg.local_mapping and cfg.ba_process:
             from .ba_worker import BAWorker
@@ -93,6 +97,8 @@ class LocalMapping:
             with self.map.lock:
                 self._process_keyframe(kf)
                 self._cull_points(kf)
+                if self.cfg.triangulate_neighbors > 0 and not kf.bad:
+                    self._create_new_points(kf)
                 if self.cfg.fuse_neighbors > 0 and not kf.bad:
                     self._search_in_neighbors(kf)
         last = kfs[-1]
@@ -146,6 +152,119 @@ class LocalMapping:
         self.n_pt_culled += int(bad.sum())
         keep = ~bad & (age < 3)
         self._recent = r[keep].tolist()
+
+    def _create_new_points(self, kf: KeyFrame) -> int:
+        """ORB-SLAM2 CreateNewMapPoints: match kf's keypoints without a map point (far or without depth: its
+        close depths made points when it was created) to those of its best covisible keyframes along the
+        epipolar lines, and triangulate the pairs with enough parallax that reproject within chi^2 in both
+        views at consistent scales. A neighbour too close for its scene (baseline / median depth below
+        triangulate_baseline_ratio) is skipped: rotation gives no depth. Returns the number of new points."""
+        cfg = self.cfg
+        m = self.map
+        pts = m.points
+        K = np.array([[self.K.fx, 0.0, self.K.cx], [0.0, self.K.fy, self.K.cy], [0.0, 0.0, 1.0]])
+        n_new = 0
+        for k2 in kf.best_covisibles(cfg.triangulate_neighbors):
+            kf2 = m.keyframes[k2]
+            if kf2.bad:
+                continue
+            med = self._median_depth(kf2)
+            if not med > 0 or np.linalg.norm(kf.center - kf2.center) < cfg.triangulate_baseline_ratio * med:
+                continue
+            f1, f2 = self._free_keypoints(kf), self._free_keypoints(kf2)
+            if len(f1) == 0:
+                break
+            if len(f2) == 0:
+                continue
+            i1, i2 = self._epipolar_matches(kf, kf2, f1, f2, K)
+            if len(i1):
+                n_new += self._add_triangulated(kf, kf2, i1, i2, K)
+        self.n_triangulated += n_new
+        return n_new
+
+    def _free_keypoints(self, kf: KeyFrame) -> np.ndarray:
+        """Indices of kf's keypoints without a good map point."""
+        mp = kf.mp
+        free = mp < 0
+        has = ~free
+        free[has] = self.map.points.bad[mp[has]]
+        return np.flatnonzero(free)
+
+    def _median_depth(self, kf: KeyFrame) -> float:
+        """Median z (map units) of kf's good map points in its camera (ORB-SLAM2 ComputeSceneMedianDepth)."""
+        pts = self.map.points
+        ids = kf.mp[kf.mp >= 0]
+        ids = ids[~pts.bad[ids]]
+        if len(ids) == 0:
+            return 0.0
+        T_cw = kf.T_cw
+        return float(np.median(pts.pos[ids] @ T_cw[2, :3] + T_cw[2, 3]))
+
+    def _epipolar_matches(self, kf1: KeyFrame, kf2: KeyFrame, f1: np.ndarray, f2: np.ndarray, K: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray]:
+        """ORB-SLAM2 SearchForTriangulation without BoW: for each free keypoint f1 of kf1, the closest
+        descriptor (<= match_th_low) among the free keypoints f2 of kf2 within the chi^2 (1 dof, 95 %) band of
+        its epipolar line and away from the epipole; one match per keypoint of kf2. Returns (i1, i2)."""
+        cfg = self.cfg
+        E = epipolar_distances(fundamental(kf1.T_wc, kf2.T_wc, K), kf1.uv[f1], kf2.uv[f2])
+        ok = E * E < 3.84 / self.inv_sigma2[kf2.octave[f2]][None, :]
+        # keypoints near the epipole (the projection of kf1's centre) would be triangulated along their own ray
+        c1 = kf2.T_cw[:3, :3] @ kf1.center + kf2.T_cw[:3, 3]
+        if c1[2] > 1e-9:
+            e = K[:2, :2] @ (c1[:2] / c1[2]) + K[:2, 2]
+            near = np.hypot(*(kf2.uv[f2] - e).T) < 100.0 * cfg.scale_factor ** kf2.octave[f2]
+            ok[:, near] = False
+        a, b = np.nonzero(ok)
+        d = hamming(kf1.desc[f1[a]], kf2.desc[f2[b]])
+        keep = d <= cfg.match_th_low
+        a, b, d = a[keep], b[keep], d[keep]
+        if len(a) == 0:
+            return a, a
+        o = np.lexsort((b, d, a))  # per keypoint of kf1 its closest candidate first
+        a, b, d = a[o], b[o], d[o]
+        first = np.r_[True, a[1:] != a[:-1]]
+        ia, ib, _ = unique_best(f1[a[first]], f2[b[first]], d[first])
+        return ia, ib
+
+    def _add_triangulated(self, kf1: KeyFrame, kf2: KeyFrame, i1: np.ndarray, i2: np.ndarray, K: np.ndarray
+                          ) -> int:
+        """Triangulate matches (i1 in kf1, i2 in kf2); keep points in front of both with parallax above
+        triangulate_min_parallax_deg, reprojection within chi2_mono in both and distance ratio consistent with
+        the pyramid levels (ORB-SLAM2); add them as map points seen by both keyframes."""
+        cfg = self.cfg
+        pts = self.map.points
+        X = triangulate(kf1.T_wc, kf2.T_wc, K, kf1.uv[i1], kf2.uv[i2])
+        ok = np.isfinite(X).all(1)
+        r1, r2 = X - kf1.center, X - kf2.center
+        d1, d2 = np.linalg.norm(r1, axis=1), np.linalg.norm(r2, axis=1)
+        cos_par = (r1 * r2).sum(1) / np.maximum(d1 * d2, 1e-300)
+        ok &= cos_par < np.cos(np.radians(cfg.triangulate_min_parallax_deg))
+        for kf_, idx in ((kf1, i1), (kf2, i2)):
+            T = kf_.T_cw
+            Xc = X @ T[:3, :3].T + T[:3, 3]
+            z = Xc[:, 2]
+            zs = np.where(z > 1e-12, z, 1e-12)
+            du = self.K.fx * Xc[:, 0] / zs + self.K.cx - kf_.uv[idx, 0]
+            dv = self.K.fy * Xc[:, 1] / zs + self.K.cy - kf_.uv[idx, 1]
+            ok &= (z > 0) & ((du * du + dv * dv) * self.inv_sigma2[kf_.octave[idx]] < cfg.chi2_mono)
+        ratio_factor = 1.5 * cfg.scale_factor
+        ratio_dist = d1 / np.maximum(d2, 1e-300)
+        ratio_oct = cfg.scale_factor ** (kf1.octave[i1] - kf2.octave[i2]).astype(np.float64)
+        ok &= (ratio_dist * ratio_factor >= ratio_oct) & (ratio_dist <= ratio_oct * ratio_factor)
+        if not ok.any():
+            return 0
+        i1, i2, X, r1, d1, r2, d2 = i1[ok], i2[ok], X[ok], r1[ok], d1[ok], r2[ok], d2[ok]
+        nrm = r1 / d1[:, None] + r2 / d2[:, None]
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1), 1e-12)[:, None]
+        color = None if kf1.image is None else image_colors(kf1.image, kf1.uv[i1])
+        ids = pts.add(X, kf1.desc[i1], nrm, d1, kf1.octave[i1], cfg.scale_factor, cfg.n_levels, kf1.id, color)
+        kf1.mp[i1] = ids
+        kf2.mp[i2] = ids
+        for p, a, b in zip(ids.tolist(), i1.tolist(), i2.tolist()):
+            pts.obs[p][kf1.id] = a
+            pts.obs[p][kf2.id] = b
+        self._recent.extend(ids.tolist())
+        return len(ids)
 
     def _fuse(self, kf: KeyFrame, ids: np.ndarray) -> int:
         """Project map points ids into kf; matched keypoints get the point (free) or are fused with it

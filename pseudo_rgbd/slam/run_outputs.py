@@ -20,7 +20,7 @@ from .system import TIMING_KEYS, SlamObserver, SlamResult
 
 RUN_FORMAT = "pseudo-rgbd-run"
 # 1: no format fields, stats.observer_errors; 2: format fields, errors; 3: map, stats.odometry_frames (docs/outputs.md)
-RUN_FORMAT_VERSION = 3
+RUN_FORMAT_VERSION = 4
 JOURNAL_NAME = "trajectory.partial.tum"
 
 

@@ -42,7 +42,7 @@ from .keyframe import KeyFrame
 from .local_mapping import LocalMapping
 from .map import Map
 from .motion_model import MotionModel, rigid
-from .optimizer import Intrinsics
+from .optimizer import Intrinsics, optimize_pose
 from .orb_extractor import OrbExtractor
 from .tracking import Tracker
 from .loop.config import LoopConfig, default_loop_config_path
@@ -77,6 +77,43 @@ class FrameRecord:
     tracked: bool
     n_inliers: int
     event: str = ""
+    matches: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (point ids, uv px, octave) of its map inliers
+    keyframe: bool = False  # the frame made its reference keyframe
+
+
+def refine_frame_poses(records: list[FrameRecord], slam_map: Map, K: Intrinsics, cfg: SlamConfig) -> int:
+    """Final poses of the frames against the final map: each tracked frame is re-optimised on the 2D
+    reprojections of its map inliers that are still good points (a keyframe's frame: of the keyframe's points
+    now), motion-only BA from its current pose; with at least cfg.min_inliers inliers its pose relative to its
+    reference keyframe is replaced, else kept. A frame was tracked against the points as they were then, and a
+    keyframe was last moved by the local BA that had it in its window; later BAs and loop corrections moved
+    the points since. The keyframes themselves (the map, keyframes.tum) keep their BA poses.
+    Returns the number of frames refined. Hold map.lock."""
+    pts = slam_map.points
+    inv_sigma2 = 1.0 / cfg.scale_factor ** (2 * np.arange(cfg.n_levels))
+    n = 0
+    for r in records:
+        kf = slam_map.keyframes.get(r.ref_kf)
+        if kf is None:
+            continue
+        if r.matches is not None:
+            ids, uv, octv = r.matches
+        elif r.keyframe and not kf.bad:  # a keyframe's own frame: its points now
+            k = np.flatnonzero(kf.mp >= 0)
+            ids, uv, octv = kf.mp[k], kf.uv[k], kf.octave[k]
+        else:
+            continue
+        good = ~pts.bad[ids]
+        if good.sum() < cfg.min_inliers:
+            continue
+        T_cw0 = inv_T(slam_map.frame_pose(r.ref_kf, r.T_ref_c))
+        res = optimize_pose(K, T_cw0, pts.pos[ids[good]], uv[good].astype(np.float64), np.full(int(good.sum()), np.nan),
+                            inv_sigma2[octv[good]], cfg.chi2_mono, cfg.chi2_stereo, cfg.pose_opt_rounds,
+                            cfg.pose_opt_iters)
+        if res.n_inliers >= cfg.min_inliers:
+            r.T_ref_c = rigid(inv_T(slam_map.kf_pose(r.ref_kf)) @ inv_T(res.T_cw))
+            n += 1
+    return n
 
 
 @dataclass
@@ -184,6 +221,7 @@ class System:
         self.tracker = Tracker(cfg, self.K, tw, th, self.map, self.local_mapping, self.relocalizer,
                                lc.reloc_max_frames, lc.segment_min_points)
         self.records: list[FrameRecord] = []
+        self.n_refined, self.refine_s = 0, 0.0  # frames re-optimised against the final map (cfg.refine_frames), seconds
         self.timing = {k: 0.0 for k in TIMING_KEYS}
         self.total_frames = total_frames
         self._prev_img: np.ndarray | None = None
@@ -338,6 +376,10 @@ class System:
                                                  ("odometry" if res.odometry else ""))
         rec = FrameRecord(fd.index, fd.timestamp, ref.id if ref is not None else -1, T_ref_c, res.tracked,
                           res.n_inliers, event)
+        rec.keyframe = ref is not None and ref.frame_id == f.id
+        if cfg.refine_frames and res.tracked and ref is not None and not rec.keyframe:
+            k = np.flatnonzero(f.mp >= 0)
+            rec.matches = (f.mp[k].copy(), f.uv[k].astype(np.float32), f.octave[k].astype(np.int8))
         self.records.append(rec)
         self.timing["tracking"] += time.perf_counter() - t
 
@@ -489,6 +531,10 @@ class System:
         wall = time.perf_counter() - self._t0
         m = self.map
         with m.lock:
+            if self.cfg.refine_frames:
+                t = time.perf_counter()
+                self.n_refined = refine_frame_poses(self.records, m, self.K, self.cfg)
+                self.refine_s = time.perf_counter() - t
             poses = np.stack([self.record_pose(r) for r in self.records]) if self.records \
                 else np.zeros((0, 4, 4))
             # this session's keyframes (a loaded map's earlier ones belong to other inputs: map_io keeps them)
@@ -514,7 +560,9 @@ class System:
             latency_ms=_latency_summary(self.latencies),
             stats={"ba_runs": self.local_mapping.n_ba, "global_ba_runs": self.local_mapping.n_global_ba,
                    "global_ba_s": round(self.local_mapping.global_ba_s, 3), "kf_culled": self.local_mapping.n_kf_culled,
-                   "points_culled": self.local_mapping.n_pt_culled, "segments": self.tracker.n_segments,
+                   "points_culled": self.local_mapping.n_pt_culled,
+                   "points_triangulated": self.local_mapping.n_triangulated, "frames_refined": self.n_refined, "refine_s": round(self.refine_s, 3),
+                   "segments": self.tracker.n_segments,
                    "relocalized_frames": [r.index for r in self.records if r.event == "reloc"],
                    "segment_starts": [r.index for r in self.records if r.event == "new_segment"],
                    "odometry_frames": [r.index for r in self.records if r.event == "odometry"],

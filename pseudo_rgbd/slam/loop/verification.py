@@ -461,7 +461,10 @@ def verify_epipolar(cur: KeyframeFeatures, cand: KeyframeFeatures, ia: np.ndarra
     if len(ia) < max(p.min_ransac_inliers, 5):
         return fail("epipolar")
     uc, uk = np.ascontiguousarray(cur.uv[ia], np.float64), np.ascontiguousarray(cand.uv[ib], np.float64)
-    E, mask = cv2.findEssentialMat(uc, uk, K, cv2.RANSAC, 0.999, p.epipolar_th_px)
+    try:  # the five-point solver raises on degenerate samples, e.g. identical pixels (no motion at all)
+        E, mask = cv2.findEssentialMat(uc, uk, K, cv2.RANSAC, 0.999, p.epipolar_th_px)
+    except cv2.error:
+        return fail("epipolar")
     if E is None or E.shape[0] < 3:
         return fail("epipolar")
     _, _, _, mask = cv2.recoverPose(E[:3], uc, uk, K, mask=mask.copy())
