@@ -1,6 +1,6 @@
 """Depth-robust tracking on the fast-rotation handheld path: exact depth tracks it; the depth of a network that never
 saw the scene (models/7scenes on the synthetic room) must not bend the rotation (SlamConfig.depth_weight); the uR
-weights of the motion-only BA."""
+weights of the motion-only BA; frames re-optimised against the final map (SlamConfig.refine_frames)."""
 
 from __future__ import annotations
 
@@ -40,12 +40,14 @@ def test_fast_rotation_handheld_with_exact_depth():
 
 
 def test_unseen_network_depth_does_not_bend_the_rotation():
-    # measured (seeds 1 / 2): 0.575 / 0.547 deg per frame with the weights, 0.945 / 0.979 with the depth trusted
+    # measured (seeds 1 / 2): 0.575 / 0.547 deg per frame with the weights, 0.945 / 0.979 with the depth trusted.
+    # The tracked poses, as tracking made them (refine_frames off): the final 2D re-optimisation against the map
+    # takes part of the depth's pull out afterwards (seed 1 with it: 0.379 with the weights, 0.445 without).
     seq = generate("handheld", 60, 320, 240, seed=1)
     gt = seq.gt_poses()
     net = NetDepth(load_model(MODELS_DIR / "7scenes"))
-    on = _run(seq, net, kf_min_frames=4)
-    off = _run(seq, net, kf_min_frames=4, depth_weight=False)
+    on = _run(seq, net, kf_min_frames=4, refine_frames=False)
+    off = _run(seq, net, kf_min_frames=4, depth_weight=False, refine_frames=False)
     assert on.tracked.all() and off.tracked.all()
     rpe_on, rpe_off = _rotation_rpe_deg(on.poses, gt), _rotation_rpe_deg(off.poses, gt)
     assert rpe_on < 0.75 * rpe_off, (rpe_on, rpe_off)
@@ -74,3 +76,19 @@ def test_pose_optimisation_follows_the_ur_sigmas():
     assert err(trusted)[0] > 0.01  # the wrong depth pulls the trusted pose
     assert err(weak)[0] < 1e-3 and err(weak)[1] < 1e-4  # weak depth rows: the 2D terms decide
     assert np.allclose(plain.T_cw, trusted.T_cw)  # sigma 1 is ORB-SLAM2's weighting
+
+
+def test_frames_reoptimised_against_the_final_map_cut_the_rotation_error_of_unseen_depth():
+    """refine_frames (network depth): every frame, keyframes' frames too, re-optimised on its 2D matches against
+    the final points at the end; off with sensor depth, whose tracked poses are better than 2D alone.
+    Measured (seed 1): 0.379 deg per frame with, 0.594 without."""
+    seq = generate("handheld", 60, 320, 240, seed=1)
+    gt = seq.gt_poses()
+    net = NetDepth(load_model(MODELS_DIR / "7scenes"))
+    on = _run(seq, net, kf_min_frames=4)
+    off = _run(seq, net, kf_min_frames=4, refine_frames=False)
+    assert on.tracked.all() and off.tracked.all()
+    assert on.stats["frames_refined"] >= 0.9 * len(gt) and off.stats["frames_refined"] == 0
+    rpe_on, rpe_off = _rotation_rpe_deg(on.poses, gt), _rotation_rpe_deg(off.poses, gt)
+    assert rpe_on < 0.8 * rpe_off, (rpe_on, rpe_off)
+    assert _run(seq, SensorDepth(), kf_min_frames=4).stats["frames_refined"] == 0

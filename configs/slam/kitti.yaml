@@ -68,9 +68,10 @@ reloc_depth_rescale: true
 depth_weight: false
 depth_weight_min_points: 20 # matches with depth needed to judge a frame's depth
 depth_agree_tol: 0.15      # relative depth error beyond which (and beyond 3 spreads) an observation is 2D only
-refine_frames: true        # re-optimise every frame against the final map at the end (see tum.yaml); --deterministic,
+refine_frames: true        # network depth: re-optimise every frame against the final map at the end (tum.yaml); --deterministic,
                            # off -> on: KITTI 07 0-159 (models/kitti) 0.436 m / 0.12 deg -> 0.434 / 0.09, a generated
-                           # street (1226x370, seed 11) 1.053 / 0.21 -> 0.945 / 0.10
+                           # street (1226x370, seed 11) 1.053 / 0.21 -> 0.945 / 0.10; sensor depth: off (a generated
+                           # street, 150 frames: 0.066 m without, 0.098 with)
 jump_factor: 3.0           # run.json pose_jumps: frames whose step from the previous one (final poses) exceeds this x
                            # the median step of the jump_window frames around it (and 0.5 x the run's median step)
 jump_window: 15            # ... frames on each side

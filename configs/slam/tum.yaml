@@ -63,14 +63,16 @@ reloc_depth_rescale: true
 depth_weight: true
 depth_weight_min_points: 20 # matches with depth needed to judge a frame's depth
 depth_agree_tol: 0.15      # relative depth error beyond which (and beyond 3 spreads) an observation is 2D only
-# refine_frames: at the end, every tracked frame (keyframes' frames too) is re-optimised (2D reprojection,
-# motion-only) against the final positions of the map points it matched (a keyframe's frame: the points the
-# keyframe sees then); fewer than min_inliers of them left: it keeps its pose relative to its keyframe. Tracking
-# saw the points before later local BAs moved them, and a keyframe keeps the pose of the last BA that had it in
-# its window, which later BAs leave inconsistent with its points: the trajectory spiked at every keyframe.
-# --deterministic, one run each, ATE Sim(3) / rotation RPE per frame, off -> on: 7-Scenes 0-999 with a model that
-# never saw it 0.058 m / 0.63 deg -> 0.043 / 0.27, models/7scenes 0.040 / 0.36 -> 0.035 / 0.26; synthetic
-# handheld seed 0 0.027 / 0.22 -> 0.018 / 0.12, seed 5 0.023 / 0.24 -> 0.017 / 0.11. keyframes.tum keeps the BA poses.
+# refine_frames: network depth only. At the end, every tracked frame (keyframes' frames too) is re-optimised
+# (2D reprojection, motion-only) against the final positions of the map points it matched (a keyframe's frame:
+# the points the keyframe sees then); fewer than min_inliers of them left: it keeps its pose relative to its
+# keyframe. Tracking saw the points before later local BAs moved them, and a keyframe keeps the pose of the last
+# BA that had it in its window, which later BAs leave inconsistent with its points: the trajectory spiked at every
+# keyframe. --deterministic, one run each, ATE Sim(3) / rotation RPE per frame, off -> on: 7-Scenes 0-999 with a
+# model that never saw it 0.058 m / 0.63 deg -> 0.043 / 0.27, models/7scenes 0.040 / 0.36 -> 0.035 / 0.26;
+# synthetic handheld seed 0 0.027 / 0.22 -> 0.018 / 0.12, seed 5 0.023 / 0.24 -> 0.017 / 0.11. keyframes.tum
+# keeps the BA poses. Sensor depth: off, its depth terms pin the tracked poses better than 2D alone (synthetic
+# room, 300 frames: 0.0129 m / 0.06 deg without, 0.0281 / 0.56 with).
 refine_frames: true
 jump_factor: 3.0           # run.json pose_jumps: frames whose step from the previous one (final poses) exceeds this x
                            # the median step of the jump_window frames around it (and 0.5 x the run's median step)

@@ -53,7 +53,7 @@ class SlamConfig:
     reloc_depth_rescale: bool = True  # network depth: a relocalised frame's depth is scaled to the map (median ratio at its inliers), and later frames by the same gain (off for sensor depth)
     depth_weight: bool = True  # network depth: weight each uR row by the frame's measured depth disagreement with the map (off for sensor depth)
     depth_weight_min_points: int = 20  # ... matches with depth needed to judge a frame's depth
-    refine_frames: bool = True  # at the end, each frame is re-optimised (2D) against the final positions of the points it matched
+    refine_frames: bool = True  # network depth: at the end, each frame is re-optimised (2D) against the final positions of the points it matched (off for sensor depth)
     jump_factor: float = 3.0  # a frame's step above this x its neighbourhood's median step is listed as a jump
     jump_window: int = 15  # ... the neighbourhood: this many frames on each side
     depth_agree_tol: float = 0.15  # an observation's depth off its map point by more than this (and 3 spreads) is 2D only

@@ -193,8 +193,9 @@ class System:
         # bf is given at the native resolution; it scales with fx. Sensor depth may use its own bf.
         sensor = getattr(depth_source, "name", "") == "sensor"
         bf = cfg.sensor_bf if (sensor and cfg.sensor_bf > 0) else cfg.bf
-        if sensor:  # metric sensor depth: its own trust in local BA, and no rescaling
-            cfg = cfg.replace(ba_depth_sigma=cfg.sensor_ba_depth_sigma, reloc_depth_rescale=False, depth_weight=False)
+        if sensor:  # metric sensor depth: its own trust in local BA, no rescaling, tracked poses kept
+            cfg = cfg.replace(ba_depth_sigma=cfg.sensor_ba_depth_sigma, reloc_depth_rescale=False, depth_weight=False,
+                              refine_frames=False)
             self.cfg = cfg
         self.bf = bf * self.sx
         self.th_depth_m = cfg.th_depth * bf / camera.fx  # ThDepth * b: depth units
@@ -379,7 +380,7 @@ class System:
         rec.keyframe = ref is not None and ref.frame_id == f.id
         if cfg.refine_frames and res.tracked and ref is not None and not rec.keyframe:
             k = np.flatnonzero(f.mp >= 0)
-            rec.matches = (f.mp[k].copy(), f.uv[k].astype(np.float32), f.octave[k].astype(np.int8))
+            rec.matches = (f.mp[k].astype(np.int32), f.uv[k].astype(np.float32), f.octave[k].astype(np.int8))
         self.records.append(rec)
         self.timing["tracking"] += time.perf_counter() - t
 
@@ -561,7 +562,8 @@ class System:
             stats={"ba_runs": self.local_mapping.n_ba, "global_ba_runs": self.local_mapping.n_global_ba,
                    "global_ba_s": round(self.local_mapping.global_ba_s, 3), "kf_culled": self.local_mapping.n_kf_culled,
                    "points_culled": self.local_mapping.n_pt_culled,
-                   "points_triangulated": self.local_mapping.n_triangulated, "frames_refined": self.n_refined, "refine_s": round(self.refine_s, 3),
+                   "points_triangulated": self.local_mapping.n_triangulated, "frames_refined": self.n_refined,
+                   "refine_s": round(self.refine_s, 3),
                    "segments": self.tracker.n_segments,
                    "relocalized_frames": [r.index for r in self.records if r.event == "reloc"],
                    "segment_starts": [r.index for r in self.records if r.event == "new_segment"],
