@@ -1,5 +1,6 @@
-"""ORB descriptor matching shared by the SLAM (loop verification, relocalisation) and the evaluators
-(eval/reprojection.py): brute-force nearest neighbours with Lowe's ratio test, one match per target."""
+"""ORB descriptor matching shared by the SLAM (tracking's projection search, triangulation, loop verification,
+relocalisation) and the evaluators (eval/reprojection.py): row-wise Hamming distances, brute-force nearest
+neighbours with Lowe's ratio test, one match per target."""
 
 from __future__ import annotations
 

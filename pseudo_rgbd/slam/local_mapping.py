@@ -161,8 +161,7 @@ class LocalMapping:
         triangulate_baseline_ratio) is skipped: rotation gives no depth. Returns the number of new points."""
         cfg = self.cfg
         m = self.map
-        pts = m.points
-        K = np.array([[self.K.fx, 0.0, self.K.cx], [0.0, self.K.fy, self.K.cy], [0.0, 0.0, 1.0]])
+        K = kf.camera.K
         n_new = 0
         for k2 in kf.best_covisibles(cfg.triangulate_neighbors):
             kf2 = m.keyframes[k2]

@@ -11,13 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..features import hamming
+
 _BIG = 1.0e6  # key stride of one row band (> image width + any radius)
-
-
-def hamming(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise Hamming distances of two (N,32) uint8 descriptor arrays -> (N,) int."""
-    x = np.bitwise_xor(np.ascontiguousarray(a).view(np.uint64), np.ascontiguousarray(b).view(np.uint64))
-    return np.bitwise_count(x).sum(1).astype(np.int64)
 
 
 class KeypointGrid:

@@ -19,9 +19,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ...features import match_bruteforce, unique_best
+from ...features import hamming, match_bruteforce, unique_best
 from ...geometry.transforms import inv_T, make_T, umeyama
-from .vocabulary import _popsum
 
 
 @dataclass
@@ -60,10 +59,6 @@ def distinct_count(uv: np.ndarray, cell: float = 3.0) -> int:
 
 
 # ------------------------------------------------------------------------------------------ matching
-def hamming_pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise Hamming distance of two (M,32) uint8 arrays -> (M,) int32."""
-    return _popsum(np.ascontiguousarray(a).view(np.uint64) ^ np.ascontiguousarray(b).view(np.uint64))
-
 
 def match_by_bow(desc_a: np.ndarray, nodes_a: np.ndarray, desc_b: np.ndarray, nodes_b: np.ndarray,
                  ratio: float = 0.75, max_dist: int = 50) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -82,7 +77,7 @@ def match_by_bow(desc_a: np.ndarray, nodes_a: np.ndarray, desc_b: np.ndarray, no
         return z, z, z
     off = np.arange(len(ia)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
     ib = ob[np.repeat(lo, cnt) + off]
-    d = hamming_pairs(desc_a[ia], desc_b[ib])
+    d = hamming(desc_a[ia], desc_b[ib])
     order = np.lexsort((d, ia))
     ia, ib, d = ia[order], ib[order], d[order]
     first = np.flatnonzero(np.r_[True, ia[1:] != ia[:-1]])
@@ -128,7 +123,7 @@ def match_by_projection(T_ab: np.ndarray, Xb: np.ndarray, desc_b: np.ndarray, uv
     qi, ka = np.nonzero(near)
     if len(qi) == 0:
         return z, z, z
-    d = hamming_pairs(desc_b[jb[qi]], desc_a[ka])
+    d = hamming(desc_b[jb[qi]], desc_a[ka])
     order = np.lexsort((d, qi))
     qi, ka, d = qi[order], ka[order], d[order]
     first = np.flatnonzero(np.r_[True, qi[1:] != qi[:-1]])
