@@ -110,11 +110,13 @@ def test_a_rotation_without_translation_makes_no_points():
     m, kf1, kf2, *_ = _two_keyframe_map(T2)
     lm = LocalMapping(cfg, m, INTR, threaded=False)
     assert lm._create_new_points(kf2) == 0
-    # the same keyframes with a baseline do, and triangulation can be turned off
-    kf2.T_wc = make_T(so3_exp([0.0, 0.15, 0.0]), [0.5, 0.0, 0.0])
+    # the same rotation with a baseline does, unless triangulation is turned off
+    T2 = make_T(so3_exp([0.0, 0.15, 0.0]), [0.5, 0.0, 0.0])
+    m, kf1, kf2, *_ = _two_keyframe_map(T2)
     off = LocalMapping(cfg.replace(triangulate_neighbors=0), m, INTR, threaded=False)
     off._process_batch([kf2])
     assert off.n_triangulated == 0
+    assert LocalMapping(cfg, m, INTR, threaded=False)._create_new_points(kf2) > 50
 
 
 def test_frames_are_reoptimised_against_the_points_where_local_ba_moved_them():
