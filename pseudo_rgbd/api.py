@@ -18,7 +18,6 @@ tracked.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,39 +26,18 @@ import numpy as np
 from .camera import Camera
 from .errors import ConfigError, SequenceError
 from .io.frame import FrameData
-from .paths import MODELS_DIR
+from .paths import MODELS_DIR, resolve_model_dir
 
 DATASET_MODELS = {"KittiSequence": "kitti", "SevenScenesSequence": "7scenes"}  # reader -> its dataset's model
 # every other input (videos, image folders, TUM folders, live cameras, this API): the model that tracks unseen video
 # best so far. The general candidate of configs/train/general.yaml did not beat models/7scenes on the synthetic
 # fast-rotation handheld (0.374 against 0.212 deg/frame) nor on KITTI 07 (11.7 against 5.4 m), so it is not shipped.
 GENERAL_MODEL = "7scenes"
-PRESETS = ("tum", "kitti")  # configs/slam/NAME.yaml: indoor handheld / driving
-LOOP_PREFIX = "loop."  # override keys with this prefix go to the loop config
 
 
 def default_model_dir(seq=None) -> Path:
     """models/kitti for KITTI sequences, models/7scenes for 7-Scenes folders, else models/GENERAL_MODEL."""
     return MODELS_DIR / DATASET_MODELS.get(type(seq).__name__, GENERAL_MODEL)
-
-
-def load_configs(cfg_path: str | Path, overrides: list[str] | tuple = (), loop_config: str | Path | None = None):
-    """(SlamConfig, LoopConfig) from their YAML files plus KEY=VALUE overrides (loop.KEY -> the loop config)."""
-    from .flat_config import parse_key_values
-    from .slam.config import SlamConfig
-    from .slam.loop.config import LoopConfig, default_loop_config_path
-
-    kv = parse_key_values(list(overrides))
-    loop_kv = {k[len(LOOP_PREFIX):]: v for k, v in kv.items() if k.startswith(LOOP_PREFIX)}
-    slam_kv = {k: v for k, v in kv.items() if not k.startswith(LOOP_PREFIX)}
-    loop_path = Path(loop_config) if loop_config else default_loop_config_path()
-    cfg = SlamConfig.from_yaml(cfg_path)
-    if slam_kv:
-        cfg = SlamConfig.from_dict({**cfg.to_dict(), **slam_kv}, f"{cfg_path} + --set")
-    loop_cfg = LoopConfig.from_yaml(loop_path)
-    if loop_kv:
-        loop_cfg = LoopConfig.from_dict({**dataclasses.asdict(loop_cfg), **loop_kv}, f"{loop_path} + --set loop.*")
-    return cfg, loop_cfg
 
 
 def depth_and_motion(cfg, model, depth: str):
@@ -86,29 +64,34 @@ class TrackedPose:
 class Slam:
     """Pseudo-RGBD (or RGB-D) SLAM on frames you feed. ``calib``: a Camera or a calibration file (any format
     ``--calib`` reads; ``image_size`` for files without a size). ``model``: a model folder (default
-    models/GENERAL_MODEL; not needed with ``depth="sensor"``). ``preset``: ``tum`` (indoor) or ``kitti``
-    (driving), or ``config`` a SLAM YAML; ``overrides``: KEY=VALUE strings as ``run --set``."""
+    models/GENERAL_MODEL; not needed with ``depth="sensor"``). ``preset``: ``indoor``, ``driving`` or ``synthetic``
+    (configs/presets/NAME.yaml) or a preset YAML path; ``overrides``: SECTION.KEY=VALUE strings as ``run --set``;
+    ``deterministic``: as ``run --deterministic``."""
 
     def __init__(self, calib: Camera | str | Path, model: str | Path | None = None, depth: str = "net",
-                 preset: str = "tum", config: str | Path | None = None, overrides: list[str] | tuple = (),
-                 loop_closing: bool = True, image_size: tuple[int, int] | None = None, fps: float = 30.0):
+                 preset: str | Path = "indoor", overrides: list[str] | tuple = (),
+                 loop_closing: bool = True, image_size: tuple[int, int] | None = None, fps: float = 30.0,
+                 deterministic: bool = False):
         from .camera.calib import load_calibration
-        from .slam.config import default_config_path
+        from .settings import load_settings
         from .slam.system import System
 
         if depth not in ("net", "sensor"):
             raise ConfigError(f"depth '{depth}': expected 'net' or 'sensor'")
-        if preset not in PRESETS:
-            raise ConfigError(f"preset '{preset}': expected one of {', '.join(PRESETS)}")
         self.camera = calib if isinstance(calib, Camera) else load_calibration(calib, image_size=image_size)
-        cfg, loop_cfg = load_configs(config or default_config_path(preset), overrides)
+        self.settings = load_settings(preset, overrides)
+        cfg, loop_cfg = self.settings.slam, self.settings.loop
+        if deterministic:  # as run --deterministic: local mapping and loop closing inline, the same poses every time
+            from .slam.config import deterministic as inline
+
+            cfg = inline(cfg)
         if depth == "sensor" and cfg.motion_model == "pose_net":
             cfg = cfg.replace(motion_model="constant_velocity")  # metric depth, network-unit pose translation
         self.model, self.model_dir = None, None
         if depth == "net" or cfg.motion_model == "pose_net":
             from .learning.onnx_model import load_model
 
-            self.model_dir = Path(model) if model else default_model_dir()
+            self.model_dir = resolve_model_dir(model) if model else default_model_dir()
             self.model = load_model(self.model_dir)
         source, motion = depth_and_motion(cfg, self.model, depth)
         self.depth = depth

@@ -19,11 +19,9 @@ class DenseObserver(SlamObserver):
 
     name = "dense map"
 
-    def __init__(self, camera, out_dir: Path, driving: bool, metres_per_unit: float = 1.0):
-        from .dense.tsdf import DenseConfig
+    def __init__(self, camera, out_dir: Path, cfg, metres_per_unit: float = 1.0):
         from .dense.worker import DenseWorker
 
-        cfg = DenseConfig.driving() if driving else DenseConfig.indoor()
         if metres_per_unit != 1.0:
             cfg = cfg.in_units(metres_per_unit)
         self.worker = DenseWorker(cfg, camera)
@@ -50,10 +48,10 @@ class RerunObserver(SlamObserver):
 
     name = "rerun viewer"
 
-    def __init__(self, mode: str, out_dir: Path, url: str | None):
+    def __init__(self, mode: str, out_dir: Path, url: str | None, cfg=None):
         from .viz.rerun_logger import RerunLogger
 
-        self.logger = RerunLogger(mode=mode, out_dir=out_dir, url=url)
+        self.logger = RerunLogger(mode=mode, out_dir=out_dir, url=url, cfg=cfg)
 
     def on_frame(self, frame, T_wc, tracked_kps) -> None:
         self.logger.log_frame(frame.id, frame.timestamp, T_wc, frame.camera, frame.image, frame.depth_map,
@@ -84,12 +82,12 @@ class RerunObserver(SlamObserver):
         self.logger.close()
 
 
-def make_observers(args, camera, out_dir: Path, driving: bool, metres_per_unit: float = 1.0) -> list:
-    """Observers asked for on the command line (--no-dense, --rerun MODE)."""
+def make_observers(args, camera, out_dir: Path, dense_cfg, viz_cfg, metres_per_unit: float = 1.0) -> list:
+    """Observers asked for on the command line (--no-dense, --rerun MODE) with the preset's dense / viz settings."""
     obs: list = []
     if not getattr(args, "no_dense", False):
-        obs.append(DenseObserver(camera, out_dir, driving, metres_per_unit))
+        obs.append(DenseObserver(camera, out_dir, dense_cfg, metres_per_unit))
     mode = getattr(args, "rerun", "off")
     if mode and mode != "off":
-        obs.append(RerunObserver(mode, out_dir, getattr(args, "rerun_url", None)))
+        obs.append(RerunObserver(mode, out_dir, getattr(args, "rerun_url", None), viz_cfg))
     return obs

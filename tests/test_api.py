@@ -45,3 +45,39 @@ def test_the_default_model_and_bad_frames(tmp_path):
     with pytest.raises(SequenceError, match="depth= with each frame"):
         rgbd.track(seq[0].image)
     rgbd.finish()
+
+
+def _readme_example() -> str:
+    from pseudo_rgbd.paths import REPO_ROOT
+
+    text = (REPO_ROOT / "README.md").read_text()
+    start = text.index("```python\n") + len("```python\n")
+    return text[start:text.index("```", start)]
+
+
+def test_the_readme_example_runs_as_written(tmp_path, monkeypatch):
+    seq = synth.generate("room", 300, 320, 240).select("0:20")
+    c = seq.camera
+    (tmp_path / "cam.yaml").write_text(f"fx: {c.fx}\nfy: {c.fy}\ncx: {c.cx}\ncy: {c.cy}\nwidth: {c.width}\n"
+                                       f"height: {c.height}\n")
+    monkeypatch.chdir(tmp_path)  # the example's cam.yaml and out/ are relative paths
+    exec(_readme_example(), {"my_camera": lambda: ((fd.image, fd.timestamp) for fd in seq)})
+    assert len(read_tum(tmp_path / "out" / "trajectory.tum")) == 20
+
+
+def test_the_api_gives_the_trajectory_of_run(tmp_path):
+    from pseudo_rgbd import open_sequence
+    from pseudo_rgbd.cli.main import main
+    from pseudo_rgbd.synth.writer import write_sequence
+
+    folder = write_sequence(synth.generate("room", 300, 320, 240).select("0:40"), tmp_path / "tum", progress=False)
+    assert main(["run", str(folder), "--depth", "sensor", "--deterministic", "--no-dense", "--rerun", "off",
+                 "--no-progress", "--out", str(tmp_path / "run")]) == 0
+    seq = open_sequence(str(folder))
+    with Slam(seq.camera, depth="sensor", deterministic=True) as slam:
+        for fd in seq:
+            slam.track(fd.image, fd.timestamp, depth=fd.depth)
+    slam.write(tmp_path / "api")
+    ran, fed = (read_tum(tmp_path / d / "trajectory.tum") for d in ("run", "api"))
+    assert len(fed) == 40
+    np.testing.assert_array_equal(fed.poses, ran.poses)  # the same frames through the same system: the same poses

@@ -73,11 +73,11 @@ def test_project_backproject_round_trip():
     rng = np.random.default_rng(0)
     X = np.c_[rng.uniform(-1, 1, (50, 2)), rng.uniform(0.5, 10, 50)]
     uv, z = CAM.project(X)
-    assert np.allclose(CAM.backproject(uv, z), X)
+    assert np.allclose(CAM.unproject(uv, z), X)
     D = rng.uniform(0.5, 5, (480, 640))
     P = CAM.backproject_depth(D)
     v, u = 123, 456
-    assert np.allclose(P[v, u], CAM.backproject(np.array([[u, v]], float), np.array([D[v, u]]))[0])
+    assert np.allclose(P[v, u], CAM.unproject(np.array([[u, v]], float), np.array([D[v, u]]))[0])
     assert np.allclose(CAM.project(P.reshape(-1, 3))[0].reshape(480, 640, 2)[v, u], [u, v])
 
 

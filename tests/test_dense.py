@@ -52,7 +52,7 @@ def ref_plane(z0: float = Z0, half: float = 20.0):
 
 def cfg(**kw) -> DenseConfig:
     base = dict(voxel_size=VOXEL, sdf_trunc=0.08, depth_max=4.0, block_count=500)
-    return DenseConfig.indoor(**{**base, **kw})
+    return DenseConfig(**{**base, **kw})
 
 
 def fuse(c: DenseConfig, poses, depth_scale: float = 1.0) -> TSDFMap:
@@ -227,8 +227,10 @@ def test_worker_integrates_everything_queued(mode, tmp_path):
 
 
 def test_config_from_dict():
-    c = DenseConfig.from_dict({"preset": "driving", "voxel_size": 0.2, "consistency_threshold": 0.05})
-    assert (c.voxel_size, c.sdf_trunc, c.depth_max, c.consistency_threshold) == (0.2, 0.6, 30.0, 0.05)
+    c = DenseConfig.from_dict({"voxel_size": 0.2, "sdf_trunc": 0.6, "consistency_threshold": 0.05})
+    assert (c.voxel_size, c.sdf_trunc, c.depth_max, c.consistency_threshold) == (0.2, 0.6, 4.0, 0.05)
+    with pytest.raises(ConfigError, match="unknown key 'preset'"):  # the preset is the file's (configs/presets/)
+        DenseConfig.from_dict({"preset": "driving"})
     assert DenseConfig.from_dict(None).voxel_size == 0.02
     with pytest.raises(ConfigError, match="voxel"):
         DenseConfig.from_dict({"voxel": 0.1})

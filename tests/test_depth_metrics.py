@@ -113,7 +113,7 @@ def test_eval_depth_on_the_moving_pixels_of_a_synthetic_folder(tmp_path):
     """`eval depth --mask-dir`: masks/ of `synth --moving` line up with their frames (numeric order)."""
     from pseudo_rgbd.errors import SequenceError
     from pseudo_rgbd.io.sequences import open_sequence
-    from pseudo_rgbd.learning.eval_cli import evaluate_depth_model
+    from pseudo_rgbd.eval.depth_model import evaluate_depth_model
     from pseudo_rgbd.synth import generate
     from pseudo_rgbd.synth.writer import write_sequence
 

@@ -6,12 +6,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from pseudo_rgbd.camera.camera import Camera, StereoCamera
 from pseudo_rgbd.geometry.transforms import inv_T, rotation_angle, so3_exp
-from pseudo_rgbd.slam.config import SlamConfig, default_config_path
+from pseudo_rgbd.settings import load_settings
 from pseudo_rgbd.learning.onnx_model import load_model
 from pseudo_rgbd.paths import MODELS_DIR
 from pseudo_rgbd.slam.depth_source import NetDepth, SensorDepth
-from pseudo_rgbd.slam.optimizer import Intrinsics, optimize_pose
+from pseudo_rgbd.slam.optimizer import optimize_pose
 from pseudo_rgbd.slam.system import System
 from pseudo_rgbd.synth import generate
 
@@ -24,7 +25,7 @@ def _rotation_rpe_deg(P, G):
 
 
 def _run(seq, depth, **over):
-    cfg = SlamConfig.from_yaml(default_config_path("tum")).replace(local_mapping_thread=False, ba_process=False,
+    cfg = load_settings("indoor").slam.replace(local_mapping_thread=False, ba_process=False,
                                                                    motion_model="constant_velocity", **over)
     return System(seq.camera, cfg, depth, loop_closing=False).run(seq, progress=False, prefetch=0)
 
@@ -56,7 +57,7 @@ def test_unseen_network_depth_does_not_bend_the_rotation():
 
 def test_pose_optimisation_follows_the_ur_sigmas():
     rng = np.random.default_rng(0)
-    K = Intrinsics(300.0, 300.0, 160.0, 120.0, 40.0)
+    K = StereoCamera(Camera(300.0, 300.0, 160.0, 120.0, 320, 240), 40.0)
     n = 200
     Xc = np.stack([rng.uniform(-2, 2, n), rng.uniform(-1.5, 1.5, n), rng.uniform(2, 6, n)], 1)
     T_cw = np.eye(4)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from pseudo_rgbd.errors import ConfigError
+from pseudo_rgbd.eval.depth_model import evaluate_consistency
 from pseudo_rgbd.flat_config import parse_key_values
-from pseudo_rgbd.learning.eval_cli import evaluate_consistency
 from pseudo_rgbd.synth import generate, write_tum_folder
 
 

@@ -159,30 +159,17 @@ def test_cli_missing_file_is_one_line_error(tmp_path, capsys):
     assert "03.txt" in err and "not found" in err
 
 
-def test_eval_registers_depth_subcommand_only_when_learning_provides_it(monkeypatch):
+def test_eval_registers_the_depth_model_subcommands():
+    """`eval depth` and `eval consistency` are command-line code of cli/cmd_eval (their evaluation: eval/)."""
     import argparse
-    import sys
-    import types
 
     from pseudo_rgbd.cli import cmd_eval
 
-    def build():
-        parser = argparse.ArgumentParser()
-        cmd_eval.register(parser.add_subparsers(dest="command"))
-        return parser
-
-    fake = types.ModuleType("pseudo_rgbd.learning.eval_cli")
-    fake.register_eval_depth = lambda sub: sub.add_parser("depth").set_defaults(func=lambda a: 7)
-    fake.register_eval_consistency = lambda sub: sub.add_parser("consistency").set_defaults(func=lambda a: 8)
-    monkeypatch.setitem(sys.modules, "pseudo_rgbd.learning.eval_cli", fake)
-    args = build().parse_args(["eval", "depth"])
-    assert args.func(args) == 7
-    args = build().parse_args(["eval", "consistency"])
-    assert args.func(args) == 8
-    monkeypatch.setattr(cmd_eval.importlib, "import_module", _raise_not_found)  # no learning package
+    parser = argparse.ArgumentParser()
+    cmd_eval.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["eval", "depth", "--model", "m", "--data", "d", "--crop", "eigen"])
+    assert args.func is cmd_eval._run_depth and args.crop == "eigen" and args.max_depth == 10.0
+    args = parser.parse_args(["eval", "consistency", "--model", "m", "--data", "d"])
+    assert args.func is cmd_eval._run_consistency and args.threshold == 0.05
     with pytest.raises(SystemExit):
-        build().parse_args(["eval", "depth"])
-
-
-def _raise_not_found(name):
-    raise ModuleNotFoundError(f"No module named '{name}'", name=name)
+        parser.parse_args(["eval", "depth", "--data", "d"])  # --model is required

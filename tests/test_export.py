@@ -10,8 +10,8 @@ import torch
 
 from pseudo_rgbd.cli.main import main as cli_main
 from pseudo_rgbd.errors import ModelError
+from pseudo_rgbd.eval.depth_model import evaluate_depth_model
 from pseudo_rgbd.learning.checkpoint import build_networks, load_checkpoint, model_params, save_checkpoint
-from pseudo_rgbd.learning.eval_cli import evaluate_depth_model
 from pseudo_rgbd.learning.export import export_model
 from pseudo_rgbd.learning.geometry import pose_vec2mat
 from pseudo_rgbd.learning.networks import DepthNet, PoseNet, normalize_image, sigmoid_to_depth

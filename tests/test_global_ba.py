@@ -9,14 +9,14 @@ import numpy as np
 import pseudo_rgbd.synth as synth
 
 from pseudo_rgbd.geometry.transforms import inv_T, make_T, rotation_angle, so3_exp
-from pseudo_rgbd.slam.config import SlamConfig, default_config_path
+from pseudo_rgbd.settings import load_settings
 from pseudo_rgbd.slam.depth_source import SensorDepth
 from pseudo_rgbd.slam.system import System
 
 
 def test_keyframes_created_during_a_global_ba_follow_its_correction():
     seq = synth.generate("room", 100, 320, 240).select("0:100:2")
-    cfg = SlamConfig.from_yaml(default_config_path("tum")).replace(local_mapping_thread=False)
+    cfg = load_settings("indoor").slam.replace(local_mapping_thread=False)
     s = System(seq.camera, cfg, SensorDepth(cfg.depth_scale), loop_closing=True)
     frames = list(seq)
     for fd in frames[:25]:

@@ -110,7 +110,7 @@ def test_loop_closer_detects_verifies_and_corrects_a_drifting_loop(lost_at, hops
                 else:
                     new.append(j)
             new = np.array(new, np.int64)
-            Xc = CAM.backproject(uv[new], z[new])
+            Xc = CAM.unproject(uv[new], z[new])
             pos = Xc @ T_est[:3, :3].T + T_est[:3, 3]
             ids = m.points.add(pos, d[new], np.tile([0, 0, 1.0], (len(new), 1)), z[new], np.zeros(len(new), np.int64),
                                1.2, 8, kf.id)
@@ -177,17 +177,9 @@ def test_loop_closer_detects_verifies_and_corrects_a_drifting_loop(lost_at, hops
     assert np.linalg.norm(r.T_wc[:3, 3] - T_lost[:3, 3]) < max(0.35, 2 * point_err_after)
 
 
-def test_loop_yaml_lists_every_key_with_its_default():
-    import dataclasses
-
-    import yaml
-
+def test_loop_config_rejects_unknown_keys_and_values():
     from pseudo_rgbd.errors import ConfigError
-    from pseudo_rgbd.slam.loop.config import default_loop_config_path
 
-    d = yaml.safe_load(default_loop_config_path().read_text())
-    assert set(d) == {f.name for f in dataclasses.fields(LoopConfig)}
-    assert LoopConfig.from_yaml(default_loop_config_path()) == LoopConfig()
     with pytest.raises(ConfigError, match="unknown key"):
         LoopConfig.from_dict({"min_inliers_typo": 3})
     with pytest.raises(ConfigError, match="matcher"):
@@ -238,7 +230,7 @@ def test_jump_into_the_old_map_is_joined(jump_check):
                 else:
                     new.append(j)
             new = np.array(new, np.int64)
-            pos = CAM.backproject(uv[new], z[new]) @ T_est[:3, :3].T + T_est[:3, 3]
+            pos = CAM.unproject(uv[new], z[new]) @ T_est[:3, :3].T + T_est[:3, 3]
             ids = m.points.add(pos, d[new], np.tile([0, 0, 1.0], (len(new), 1)), z[new], np.zeros(len(new), np.int64),
                                1.2, 8, kf.id)
             mp[new] = ids

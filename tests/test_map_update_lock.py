@@ -12,7 +12,7 @@ import pytest
 import pseudo_rgbd.synth as synth
 
 from pseudo_rgbd.geometry.transforms import inv_T
-from pseudo_rgbd.slam.config import SlamConfig, default_config_path
+from pseudo_rgbd.settings import load_settings
 from pseudo_rgbd.slam.depth_source import SensorDepth
 from pseudo_rgbd.slam.loop.verification import VerifyResult
 from pseudo_rgbd.slam.system import System
@@ -21,7 +21,7 @@ from pseudo_rgbd.slam.system import System
 @pytest.fixture(scope="module")
 def system():
     seq = synth.generate("room", 60, 320, 240).select("0:60:2")
-    cfg = SlamConfig.from_yaml(default_config_path("tum")).replace(local_mapping_thread=False)
+    cfg = load_settings("indoor").slam.replace(local_mapping_thread=False)
     s = System(seq.camera, cfg, SensorDepth(cfg.depth_scale), loop_closing=True)
     held = []
     track = s.tracker.track

@@ -13,6 +13,7 @@ from pseudo_rgbd.camera import Camera
 from pseudo_rgbd.dense import MeshData
 from pseudo_rgbd.errors import ConfigError
 from pseudo_rgbd.geometry.transforms import make_T, so3_exp
+from pseudo_rgbd.viz.rerun_logger import VizConfig
 from pseudo_rgbd.viz import RerunLogger
 
 import rerun as rr
@@ -44,7 +45,7 @@ def recording(tmp_path_factory):
     out = tmp_path_factory.mktemp("rr")
     rng = np.random.default_rng(0)
     kps = rng.uniform([0, 0], [CAM.width, CAM.height], (40, 2))
-    lg = RerunLogger("save", out, image_scale=0.5, depth_every=2, trajectory_every=5, recording_id="test")
+    lg = RerunLogger("save", out, cfg=VizConfig(image_scale=0.5, depth_every=2, trajectory_every=5), recording_id="test")
     for i in range(N):
         rgb = rng.integers(0, 255, (CAM.height, CAM.width, 3), dtype=np.uint8)
         depth = np.full((CAM.height, CAM.width), 1.5 + 0.01 * i, np.float32)

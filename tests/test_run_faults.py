@@ -107,10 +107,7 @@ def small_room(monkeypatch):
 
 def test_a_dense_map_failure_stops_the_run_and_is_reported(small_room, tmp_path, monkeypatch, capsys):
     from pseudo_rgbd.dense import tsdf
-    from pseudo_rgbd.dense.tsdf import DenseConfig
 
-    indoor = DenseConfig.indoor
-    monkeypatch.setattr(DenseConfig, "indoor", staticmethod(lambda **kw: indoor(**{**kw, "worker": "inline"})))
     calls = []
 
     def integrate(self, *a, **k):
@@ -120,7 +117,8 @@ def test_a_dense_map_failure_stops_the_run_and_is_reported(small_room, tmp_path,
 
     monkeypatch.setattr(tsdf.TSDFMap, "integrate", integrate)
     out = tmp_path / "run"
-    rc = main(["run", "synthetic-room", "--depth", "sensor", "--out", str(out), "--no-progress", "--rerun", "off"])
+    rc = main(["run", "synthetic-room", "--depth", "sensor", "--out", str(out), "--no-progress", "--rerun", "off",
+               "--set", "dense.worker=inline"])
     err = capsys.readouterr().err
     assert rc == 1
     assert "dense map failed at frame" in err and "MemoryError: no room for voxel blocks" in err
@@ -128,7 +126,7 @@ def test_a_dense_map_failure_stops_the_run_and_is_reported(small_room, tmp_path,
     info = json.loads((out / "run.json").read_text())
     assert len(info["errors"]) == 1 and info["errors"][0].startswith("dense map failed at frame")
     assert info["frames"] < 30 and len(read_tum(out / "trajectory.tum")) == info["frames"]
-    assert info["format"] == "pseudo-rgbd-run" and info["format_version"] == 4
+    assert info["format"] == "pseudo-rgbd-run" and info["format_version"] == 5
 
 
 def test_a_local_mapping_failure_stops_the_run_with_exit_code_1(small_room, tmp_path, monkeypatch, capsys):
@@ -156,10 +154,10 @@ def test_a_local_mapping_failure_stops_the_run_with_exit_code_1(small_room, tmp_
 
 
 def _track(frames, camera, depth_source):
-    from pseudo_rgbd.slam.config import SlamConfig, default_config_path
+    from pseudo_rgbd.settings import load_settings
     from pseudo_rgbd.slam.system import System
 
-    cfg = SlamConfig.from_yaml(default_config_path("tum")).replace(local_mapping_thread=False, ba_process=False)
+    cfg = load_settings("indoor").slam.replace(local_mapping_thread=False, ba_process=False)
     return System(camera, cfg, depth_source, loop_closing=False).run(frames, progress=False, prefetch=0)
 
 

@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from pseudo_rgbd.learning.eval_cli import evaluate_depth_model
+from pseudo_rgbd.eval.depth_model import evaluate_depth_model
 from pseudo_rgbd.paths import MODELS_DIR
 
 V2_TOLERANCE = 0.005  # issue 7: V2 AbsRel not worse than V1's (+- 0.005)

@@ -5,9 +5,10 @@ import gtsam
 import numpy as np
 
 from pseudo_rgbd.geometry.transforms import make_T, so3_exp, inv_T
-from pseudo_rgbd.slam.optimizer import Intrinsics, projection_factor, residuals, stereo_factor
+from pseudo_rgbd.camera.camera import Camera, StereoCamera
+from pseudo_rgbd.slam.optimizer import projection_factor, residuals, stereo_factor
 
-K = Intrinsics(fx=500.0, fy=480.0, cx=320.0, cy=240.0, bf=40.0)
+K = StereoCamera(Camera(500.0, 480.0, 320.0, 240.0, 640, 480), bf=40.0)
 
 
 def _values(T_wc, X):

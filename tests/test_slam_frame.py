@@ -28,26 +28,6 @@ def test_slam_config_from_dict_override_types():
     assert cfg.depth_edge_radius == 3 and cfg.bf == 60
 
 
-def test_run_set_routes_loop_keys_to_the_loop_config(tmp_path):
-    import pytest
-
-    from pseudo_rgbd.api import load_configs
-    from pseudo_rgbd.errors import ConfigError
-    from pseudo_rgbd.slam.config import default_config_path
-    from pseudo_rgbd.slam.loop.config import LoopConfig, default_loop_config_path
-
-    base = LoopConfig.from_yaml(default_loop_config_path())
-    cfg, loop = load_configs(default_config_path("tum"), ["bf=60", "loop.min_score_hops=1", "loop.consistency=3"])
-    assert cfg.bf == 60 and loop.min_score_hops == 1 and loop.consistency == 3
-    assert loop.min_loop_age == base.min_loop_age and base.min_score_hops != 1
-    own = tmp_path / "loop.yaml"
-    own.write_text("min_keyframes: 25\n")
-    _, loop = load_configs(default_config_path("tum"), [], str(own))
-    assert loop.min_keyframes == 25
-    with pytest.raises(ConfigError, match="no_such_key"):
-        load_configs(default_config_path("tum"), ["loop.no_such_key=1"])
-
-
 def test_frame_rescale_depth_updates_close_flags_and_right_coordinates():
     from pseudo_rgbd.camera import Camera
     from pseudo_rgbd.slam.frame import Frame

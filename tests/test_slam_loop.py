@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 
 import pseudo_rgbd.synth as synth
+from pseudo_rgbd.camera.camera import Camera, StereoCamera
 
-from pseudo_rgbd.slam.config import SlamConfig, default_config_path
+from pseudo_rgbd.settings import load_settings
 from pseudo_rgbd.slam.depth_source import SensorDepth
-from pseudo_rgbd.slam.optimizer import Intrinsics
 from pseudo_rgbd.slam.system import System
 from pseudo_rgbd.slam.tracking import Tracker
 
@@ -51,7 +51,7 @@ def runs():
         return [dataclasses.replace(fd, image=np.zeros_like(fd.image)) if a <= k < b else fd
                 for k, fd in enumerate(frames)]
 
-    cfg = SlamConfig.from_yaml(default_config_path("tum")).replace(local_mapping_thread=False)
+    cfg = load_settings("indoor").slam.replace(local_mapping_thread=False)
     out = {}
     for name, loop, fr, n_fail in (("blackout", False, black(*BLACK)[:80], 0),
                                    ("long", False, black(*LONG_BLACK)[:90], 0),
@@ -104,7 +104,7 @@ def test_relocalisation_refinement_ignores_disagreeing_depth():
     """The relocalisation pose refinement uses the 2D reprojection only: keypoints whose depth disagrees
     with the map by 40% (pseudo-depth seen from another viewpoint) stay inliers and the pose is exact."""
     rng = np.random.default_rng(0)
-    K = Intrinsics(500.0, 500.0, 320.0, 240.0, bf=40.0)
+    K = StereoCamera(Camera(500.0, 500.0, 320.0, 240.0, 640, 480), bf=40.0)
     n = 60
     Xc = np.c_[rng.uniform(-1.5, 1.5, n), rng.uniform(-1, 1, n), rng.uniform(2, 5, n)]
     T_cw = np.eye(4)
@@ -112,7 +112,7 @@ def test_relocalisation_refinement_ignores_disagreeing_depth():
     Xw = (Xc - T_cw[:3, 3]) @ T_cw[:3, :3]  # Xc = R Xw + t with R = I
     uv = np.c_[K.fx * Xc[:, 0] / Xc[:, 2] + K.cx, K.fy * Xc[:, 1] / Xc[:, 2] + K.cy]
     ur = uv[:, 0] - K.bf / (1.4 * Xc[:, 2])  # the frame's own depth: 40% too far
-    cfg = SlamConfig.from_yaml(default_config_path("tum"))
+    cfg = load_settings("indoor").slam
     tr = SimpleNamespace(cfg=cfg, K=K, inv_sigma2=np.ones(8))
     f = SimpleNamespace(uv=uv, ur=ur, octave=np.zeros(n, int))
     T0 = T_cw.copy()
@@ -150,7 +150,7 @@ def test_relocalisation_rescales_drifted_network_depth():
     G = seq.gt_poses()[:80, :3, 3]
     out = {}
     for on in (True, False):
-        cfg = SlamConfig.from_yaml(default_config_path("tum")).replace(local_mapping_thread=False,
+        cfg = load_settings("indoor").slam.replace(local_mapping_thread=False,
                                                                        reloc_depth_rescale=on)
         r = System(seq.camera, cfg, Shrunk(), loop_closing=False).run(fr, progress=False, prefetch=0)
         assert r.stats["relocalized_frames"] == [first] and r.stats["segments"] == 1

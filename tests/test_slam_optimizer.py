@@ -3,9 +3,16 @@
 import numpy as np
 
 from pseudo_rgbd.geometry.transforms import inv_T, make_T, rotation_angle, so3_exp
-from pseudo_rgbd.slam.optimizer import BAProblem, Intrinsics, local_bundle_adjustment, optimize_pose, project_stereo
+from pseudo_rgbd.camera.camera import Camera, StereoCamera
+from pseudo_rgbd.slam.optimizer import BAProblem, local_bundle_adjustment, optimize_pose
 
-K = Intrinsics(fx=500.0, fy=500.0, cx=320.0, cy=240.0, bf=40.0)
+K = StereoCamera(Camera(500.0, 500.0, 320.0, 240.0, 640, 480), bf=40.0)
+
+
+def project_stereo(K, Xc):
+    """(u, v, uR) (N,3) of camera points (N,3)."""
+    uv, ur, _ = K.project_stereo(Xc)
+    return np.c_[uv, ur]
 
 
 def _scene(rng, n=300):
@@ -103,7 +110,7 @@ def test_close_points_left_of_bf_over_d_keep_their_depth_term():
     assert is_stereo(f.ur).tolist() == [True, True, False]
 
     # local BA with every point left of bf/d: exact data must stay exact, perturbed depths come back
-    Kl = Intrinsics(fx=250.0, fy=250.0, cx=160.0, cy=120.0, bf=400.0)
+    Kl = StereoCamera(Camera(250.0, 250.0, 160.0, 120.0, 320, 240), bf=400.0)
     rng = np.random.default_rng(3)
     poses = np.stack([make_T(so3_exp([0.0, 0.02 * k, 0.0]), [0.05 * k, 0.0, 0.0]) for k in range(3)])
     Xw = rng.uniform([-1.2, -0.6, 1.5], [-0.4, 0.6, 2.5], (120, 3))  # u < 160 - ..., bf/d >= 160 px

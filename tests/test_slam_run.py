@@ -147,17 +147,20 @@ def test_deterministic_runs_give_the_same_trajectory_bit_for_bit(tmp_path, monke
                      "--rerun", "off"]) == 0
         texts.append((out / "trajectory.tum").read_text())
         info = json.loads((out / "run.json").read_text())
-        assert info["slam_config"]["local_mapping_thread"] is False and info["slam_config"]["kf_idle_frames"] == 12
+        slam = info["config"]["slam"]
+        assert slam["local_mapping_thread"] is False and slam["kf_idle_frames"] == 12
     assert texts[0] == texts[1] and info["tracked"] == 60
 
 
 def test_the_preset_follows_the_input_or_the_preset_flag(room, tmp_path, monkeypatch):
     _patch(monkeypatch, room)
-    for preset, cfg in (("auto", "tum.yaml"), ("driving", "kitti.yaml"), ("indoor", "tum.yaml")):
+    for preset, want in (("auto", "indoor"), ("driving", "driving"), ("indoor", "indoor")):
         out = tmp_path / preset
         assert main(["run", "synthetic-room", "--depth", "sensor", "--preset", preset, "--out", str(out),
                      "--no-progress", "--no-dense", "--rerun", "off", "--frames", "0:5"]) == 0
-        assert json.loads((out / "run.json").read_text())["config"].endswith(cfg), preset
+        info = json.loads((out / "run.json").read_text())
+        assert info["preset"] == want and info["config"]["preset"] == want, preset
+        assert info["config"]["dense"]["depth_max"] == (30.0 if want == "driving" else 4.0), preset
 
 
 def test_pose_jumps_flags_single_frame_jumps_and_not_a_camera_at_rest():

@@ -3,7 +3,7 @@
 import numpy as np
 
 from pseudo_rgbd.geometry.transforms import umeyama
-from pseudo_rgbd.slam.config import SlamConfig, default_config_path
+from pseudo_rgbd.settings import load_settings
 from pseudo_rgbd.slam.depth_source import SensorDepth
 from pseudo_rgbd.slam.system import System
 
@@ -18,7 +18,7 @@ def _ate(P, G):
 def test_tracks_synthetic_room_with_exact_depth():
     # first 60 frames of the 300-frame handheld loop (1.4 deg and 2.5 cm per frame), 320x240
     seq = synth.generate("room", 300, 320, 240).select("0:60")
-    cfg = SlamConfig.from_yaml(default_config_path("tum")).replace(local_mapping_thread=False, ba_process=False)
+    cfg = load_settings("indoor").slam.replace(local_mapping_thread=False, ba_process=False)
     system = System(seq.camera, cfg, SensorDepth())
     res = system.run(seq, progress=False)
     gt = seq.gt_poses()
@@ -47,7 +47,7 @@ def test_global_ba_refits_every_keyframe_of_the_segment():
     from pseudo_rgbd.geometry.transforms import make_T, so3_exp
 
     seq = synth.generate("room", 300, 320, 240).select("0:40")
-    cfg = SlamConfig.from_yaml(default_config_path("tum")).replace(local_mapping_thread=False, ba_process=False)
+    cfg = load_settings("indoor").slam.replace(local_mapping_thread=False, ba_process=False)
     system = System(seq.camera, cfg, SensorDepth())
     system.run(seq, progress=False)
     m = system.map

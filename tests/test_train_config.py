@@ -112,6 +112,7 @@ def test_shipped_configs_load_and_comment_each_key_once(path):
 def test_mix_of_sources_builds_each_with_its_own_settings():
     from pseudo_rgbd.learning import data as D
     from pseudo_rgbd.learning.config import validate
+    from pseudo_rgbd.synth import generate
 
     src = [{"kind": "synthetic", "synth_kind": "room", "synth_frames": 6, "synth_seeds": [1, 2], "skip": 1,
             "synth_val_seed": 100, "synth_focal": [0.5, 1.0]},
@@ -119,7 +120,9 @@ def test_mix_of_sources_builds_each_with_its_own_settings():
             "synth_val_seed": 101}]
     cfg = TrainConfig.from_dict({"data": {"kind": "mix", "width": 64, "height": 64, "static_threshold": 0,
                                           "sources": src}, "val": {"max_snippets": 2}})
-    td = D.build_data(cfg)
+    with pytest.raises(ConfigError, match="needs the scene generator"):
+        D.build_data(cfg)  # learning/ does not import the generator: the caller hands it in
+    td = D.build_data(cfg, generate=generate)
     stores = td.train.stores
     assert [s.name for s in stores] == ["synth:room:seed=1:moving=0", "synth:room:seed=2:moving=0",
                                         "synth:street:seed=3:moving=0"]

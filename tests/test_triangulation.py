@@ -6,17 +6,17 @@ from __future__ import annotations
 import numpy as np
 
 from pseudo_rgbd.camera import Camera
+from pseudo_rgbd.camera.camera import StereoCamera
 from pseudo_rgbd.geometry.transforms import inv_T, make_T, rotation_angle, so3_exp
 from pseudo_rgbd.geometry.triangulation import epipolar_distances, fundamental, triangulate
 from pseudo_rgbd.slam.config import SlamConfig
 from pseudo_rgbd.slam.keyframe import KeyFrame
 from pseudo_rgbd.slam.local_mapping import LocalMapping
 from pseudo_rgbd.slam.map import Map
-from pseudo_rgbd.slam.optimizer import Intrinsics
 from pseudo_rgbd.slam.system import FrameRecord, refine_frame_poses
 
 K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
-INTR = Intrinsics(500.0, 500.0, 320.0, 240.0, 40.0)
+INTR = StereoCamera(Camera(500.0, 500.0, 320.0, 240.0, 640, 480), 40.0)
 W, H = 640, 480
 
 

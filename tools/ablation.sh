@@ -27,7 +27,7 @@ for name in ${NAMES:-full no_lg no_ms no_ma}; do
     train.max_iterations="$ITERS" train.preview_every=0 ${SET[$name]} $EXTRA --export "$out/model" >> "$out/train.log" 2>&1
   $PY -m pseudo_rgbd eval depth --model "$out/model" --data "$DATA" --frames 800:1000:5 --max-depth 10 \
     --json "$out/depth.json" --threads 1 > /dev/null
-  $PY -c "from pseudo_rgbd.learning.eval_cli import evaluate_consistency as e; \
+  $PY -c "from pseudo_rgbd.eval.depth_model import evaluate_consistency as e; \
 e('$out/model', '$DATA', '800:1000:5', num_threads=1, json='$out/consistency.json', progress=False)"
 done
 $PY - "$OUT" <<'PY'

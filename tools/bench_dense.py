@@ -19,6 +19,7 @@ from pseudo_rgbd.camera import Camera
 from pseudo_rgbd.dense import DenseConfig, DenseWorker, TSDFMap
 from pseudo_rgbd.geometry.transforms import make_T
 from pseudo_rgbd.paths import data_dir
+from pseudo_rgbd.settings import load_settings
 
 KITTI_CAM = Camera(707.0912, 707.0912, 601.8873, 183.1104, 1226, 370)  # KITTI 07 P0
 
@@ -115,12 +116,12 @@ def main() -> None:
     a = ap.parse_args()
     print(f"cpus={os.cpu_count()} loadavg={open('/proc/loadavg').read().split()[:3]}")
     cam7, f7 = sevenscenes_frames(a.frames)
-    print("7scenes 640x480 voxel 0.02:", time_integrate(DenseConfig.indoor(), cam7, f7))
+    print("7scenes 640x480 voxel 0.02:", time_integrate(DenseConfig(), cam7, f7))
     camk, fk = driving_frames(a.kitti_frames)
-    print("driving 1226x370 voxel 0.15:", time_integrate(DenseConfig.driving(), camk, fk))
+    print("driving 1226x370 voxel 0.15:", time_integrate(load_settings("driving").dense, camk, fk))
     if not a.no_gil:
         for mode in ("thread", "process"):
-            print("worker stall, 7scenes:", gil_stall(DenseConfig.indoor(), cam7, f7[:30], mode))
+            print("worker stall, 7scenes:", gil_stall(DenseConfig(), cam7, f7[:30], mode))
 
 
 if __name__ == "__main__":

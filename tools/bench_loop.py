@@ -11,20 +11,20 @@ Cases and goals:
 - 7s-loop / 7s-noloop: 7-Scenes redkitchen, models/7scenes, with / without loop closing:
   loops >= 1 and ATE Sim(3) (loop) < ATE Sim(3) (no loop).
 - room-loop / room-noloop: synthetic room (ROOM_FRAMES frames, seed ROOM_SEED) with models/synthetic and
-  the demo's SLAM overrides (cmd_demo.SYNTHETIC_SLAM_SET):
+  the demo's settings (--preset synthetic):
   loops >= 1 and end-to-start drift (no loop) / drift (loop) >= 5. End-to-start drift: the whole
   estimate is Sim(3)-aligned to the GT (Umeyama on all positions); E = inv(P_first) P_last (aligned
   estimate), G = inv(Q_first) Q_last (GT); drift = |translation of inv(G) E| in metres (rotation
   angle of inv(G) E reported too).
 - kitti07 (frames 0:160, models/kitti) and street (synthetic street, sensor depth,
-  configs/slam/kitti.yaml): loops == 0.
+  --preset driving): loops == 0.
 - 7s-black / 7s-freeze / 7s-drop: 7-Scenes, models/7scenes, with black:400:430, freeze:400:430,
   drop:400:500. Recovery = processed frames with index >= STOP (the first unperturbed frame) before the
   first one from which tracking holds for RECOVERY_HOLD frames (0 when it resumes at STOP and holds);
   goal <= 10, tracking resumed by relocalisation or never lost (resumed_by: the last of run.json stats
   relocalized_frames / segment_starts from START to that frame; "new map segment" misses the goal), and
   ATE Sim(3) over the tracked frames (not in lost_frames) <= 0.10 m.
---set KEY=VALUE ... adds `run --set` overrides to every case (SLAM keys, loop.KEY for configs/loop.yaml).
+--set KEY=VALUE ... adds `run --set` overrides to every case (SECTION.KEY of docs/CONFIG.md).
 Prints a table and writes OUT/summary.json.
 """
 
@@ -41,7 +41,6 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-from pseudo_rgbd.cli.cmd_demo import SYNTHETIC_SLAM_SET  # noqa: E402
 from pseudo_rgbd.paths import MODELS_DIR, data_dir  # noqa: E402
 
 PY = sys.executable
@@ -71,15 +70,13 @@ def cases(out: Path) -> list[dict]:
     return [
         dict(name="7s-loop", input=s7, args=m7, group="7s"),
         dict(name="7s-noloop", input=s7, args=m7 + ["--no-loop"], group="7s"),
-        dict(name="room-loop", synth=room, args=["--model", str(MODELS_DIR / "synthetic"), "--set",
-             *SYNTHETIC_SLAM_SET], group="room"),
-        dict(name="room-noloop", synth=room, args=["--model", str(MODELS_DIR / "synthetic"), "--no-loop", "--set",
-             *SYNTHETIC_SLAM_SET],
-             group="room"),
+        dict(name="room-loop", synth=room, args=["--model", str(MODELS_DIR / "synthetic"), "--preset",
+             "synthetic"], group="room"),
+        dict(name="room-noloop", synth=room, args=["--model", str(MODELS_DIR / "synthetic"), "--no-loop",
+             "--preset", "synthetic"], group="room"),
         dict(name="kitti07", input=k07, args=["--frames", "0:160", "--model", str(MODELS_DIR / "kitti")],
              group="false"),
-        dict(name="street", synth=street, args=["--depth", "sensor", "--config",
-             str(ROOT / "configs/slam/kitti.yaml")], group="false"),
+        dict(name="street", synth=street, args=["--depth", "sensor", "--preset", "driving"], group="false"),
         dict(name="7s-black", input=s7, args=m7, perturb="black:400:430", group="robust"),
         dict(name="7s-freeze", input=s7, args=m7, perturb="freeze:400:430", group="robust"),
         dict(name="7s-drop", input=s7, args=m7, perturb="drop:400:500", group="robust"),

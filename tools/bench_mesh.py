@@ -6,7 +6,7 @@
 
 Steps (one heavy process at a time, sequentially):
 1. reference mesh: the dataset's own depth + ground-truth poses fused by tools/reference_mesh.py's build(),
-   with DenseConfig.indoor() -- the config the run's DenseObserver uses (pseudo_rgbd/observers.py);
+   with DenseConfig() -- the config the run's DenseObserver uses (pseudo_rgbd/observers.py);
 2. per case (sensor: `--depth sensor`; sensor-color: the same with configs/calib/7scenes-color.yaml; net:
    pseudo-RGBD with --model): `pseudo-rgbd run` with the dense map,
    then (unless --no-fps) the same input again with --no-dense; fps from both run.json files, with the
@@ -16,7 +16,7 @@ Steps (one heavy process at a time, sequentially):
    mesh and trajectory are both in model units -- the Sim(3) scale applies to both);
 4. diagnosis (unless --no-diagnose): the run's keyframes (keyframes.tum stamps -> frame numbers) fused again
    with (a) the same depth and the ground-truth poses, (b) the same depth and the run's keyframe poses, all in
-   metres with DenseConfig.indoor(). For the net case the network depth is made metric (a) by the median over
+   metres with DenseConfig(). For the net case the network depth is made metric (a) by the median over
    keyframes of median(sensor depth / network depth), (a') by each keyframe's own such scale, (b) by the
    trajectory's Sim(3) scale. (a) isolates depth/fusion/frame-selection errors from pose errors.
 Writes OUT/bench_mesh.json and prints goal lines (>= 90 % of vertices within 3 cm; fps drop <= 15 %).
@@ -74,7 +74,7 @@ def reference(seq_path: Path, frames: str, out: Path, reuse: bool) -> dict:
     if reuse and js.is_file():
         return json.loads(js.read_text())
     la = loadavg()
-    stats = build(open_input(seq_path, frames, None, direct=False), DenseConfig.indoor(), out)
+    stats = build(open_input(seq_path, frames, None, direct=False), DenseConfig(), out)
     stats["loadavg_before"] = la
     js.write_text(json.dumps(stats, indent=2))
     return stats
@@ -161,7 +161,7 @@ def diagnose(ref_mesh, seq_path: Path, run_dir: Path, S: np.ndarray, net_model: 
         variants = [("gt_poses", gt_poses, [f[1] * ds for f in frames]),
                     ("gt_poses_frame_scale", gt_poses, [f[1] * k for f, k in zip(frames, net_scale)]),
                     ("run_poses", est, [f[1] * s for f in frames])]
-    cfg = DenseConfig.indoor()
+    cfg = DenseConfig()
     for label, poses, depths in variants:
         t = TSDFMap(cfg, seq.camera)
         for k, ((img, _, _), d, T) in enumerate(zip(frames, depths, poses)):

@@ -54,7 +54,8 @@ class Camera:
         return bool(np.any(np.abs(self.dist_coeffs) > 0))
 
     @staticmethod
-    def from_K(K: np.ndarray, width: int, height: int, **kw) -> "Camera":
+    def from_K(K: np.ndarray, width: int = 0, height: int = 0, **kw) -> "Camera":
+        """The camera of a 3x3 intrinsic matrix; without a size (0 x 0) it serves projection only."""
         K = np.asarray(K, dtype=np.float64)
         return Camera(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), int(width), int(height), **kw)
 
@@ -171,25 +172,43 @@ class Camera:
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
         return cv2.undistortPoints(pts, self.K, self.dist_coeffs, None, None, self.K, crit).reshape(-1, 2)
 
-    def project(self, X_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pixels (N,2) and depths (N,) of camera-frame points (N,3) (no distortion)."""
-        z = X_c[:, 2]
-        zs = np.where(np.abs(z) < 1e-12, 1e-12, z)
-        u = self.fx * X_c[:, 0] / zs + self.cx
-        v = self.fy * X_c[:, 1] / zs + self.cy
-        return np.stack([u, v], 1), z
+    # ---------------------------------------------------------------- the pinhole model (no distortion)
+    # Camera frame: x right, y down, z forward (optical axis), any length unit; pixels (u, v) as above.
+    def pixels(self, x: np.ndarray, y: np.ndarray, iz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(u, v) = (fx x iz + cx, fy y iz + cy) of camera coordinates x, y at inverse depth iz = 1/z (arrays that
+        broadcast): the form that shares iz with a Jacobian (motion-only BA). Not bit-equal to project's x / z."""
+        return self.fx * x * iz + self.cx, self.fy * y * iz + self.cy
 
-    def backproject(self, uv: np.ndarray, depth: np.ndarray) -> np.ndarray:
-        """Camera-frame points (N,3) of pixels (N,2) at z-depths (N,)."""
-        x = (uv[:, 0] - self.cx) / self.fx * depth
-        y = (uv[:, 1] - self.cy) / self.fy * depth
-        return np.stack([x, y, depth], 1)
+    def _uvz(self, X_c: np.ndarray, z_min: float, front: bool):
+        z = X_c[..., 2]
+        zs = safe_depth(z, z_min, front)
+        return self.fx * X_c[..., 0] / zs + self.cx, self.fy * X_c[..., 1] / zs + self.cy, z, zs
+
+    def project(self, X_c: np.ndarray, z_min: float = 1e-12, front: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (...,2) and depths z (...) of camera-frame points X_c (...,3): u = fx x / z + cx, v = fy y / z + cy.
+        Depths too close to 0 divide by safe_depth(z, z_min, front) instead, so every pixel is finite; which points
+        are valid (z > z_min, inside the image) is the caller's test on z."""
+        u, v, z, _ = self._uvz(X_c, z_min, front)
+        return np.stack([u, v], -1), z
+
+    def project_stereo(self, X_c: np.ndarray, bf: float, z_min: float = 1e-12, front: bool = False
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """project plus the virtual right coordinate uR = u - bf / z (...) of a stereo rig with baseline x fx bf
+        (px x the unit of X_c; ORB-SLAM2's RGB-D residual): (uv (...,2), uR (...), z (...))."""
+        u, v, z, zs = self._uvz(X_c, z_min, front)
+        return np.stack([u, v], -1), u - bf / zs, z
+
+    def unproject(self, uv: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """Camera-frame points (...,3) of pixels uv (...,2) at z-depths (...) (the inverse of project)."""
+        x = (uv[..., 0] - self.cx) / self.fx * depth
+        y = (uv[..., 1] - self.cy) / self.fy * depth
+        return np.stack([x, y, depth], -1)
 
     def backproject_depth(self, depth: np.ndarray) -> np.ndarray:
         """Camera-frame points (H,W,3) of a full z-depth map (H,W) in metres."""
         h, w = depth.shape
         u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-        return np.stack([(u - self.cx) / self.fx * depth, (v - self.cy) / self.fy * depth, depth], -1)
+        return self.unproject(np.stack([u, v], -1), depth)
 
     def to_dict(self) -> dict:
         return {
@@ -197,3 +216,42 @@ class Camera:
             "width": self.width, "height": self.height, "distortion": list(self.dist),
             "fps": self.fps, "bf": self.bf, "depth_map_factor": self.depth_map_factor,
         }
+
+
+def safe_depth(z: np.ndarray, z_min: float, front: bool = False) -> np.ndarray:
+    """The depths to divide by: z, or z_min where |z| <= z_min (front: where z <= z_min, points behind the camera
+    too; otherwise those keep their negative depth)."""
+    if front:
+        return np.where(z > z_min, z, z_min)
+    return np.where(np.abs(z) > z_min, z, z_min)
+
+
+@dataclass(frozen=True)
+class StereoCamera:
+    """The SLAM's camera: the pinhole ``camera`` of the undistorted tracking image with the virtual stereo
+    baseline x fx ``bf`` (px x depth unit) of the SLAM configuration, not of the lens (ORB-SLAM2 RGB-D: a
+    keypoint at depth d is a stereo observation with uR = u - bf/d). Used by tracking, local mapping, the
+    optimiser (motion-only BA, local BA; converted to GTSAM in optimizer.gtsam_calibrations) and loop
+    verification. Picklable (sent to the BA process)."""
+
+    camera: Camera
+    bf: float
+
+    # the pinhole intrinsics (px) of camera
+    fx = property(lambda self: self.camera.fx)
+    fy = property(lambda self: self.camera.fy)
+    cx = property(lambda self: self.camera.cx)
+    cy = property(lambda self: self.camera.cy)
+
+    def pixels(self, x: np.ndarray, y: np.ndarray, iz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Camera.pixels."""
+        return self.camera.pixels(x, y, iz)
+
+    def project(self, X_c: np.ndarray, z_min: float = 1e-12, front: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Camera.project."""
+        return self.camera.project(X_c, z_min, front)
+
+    def project_stereo(self, X_c: np.ndarray, z_min: float = 1e-12, front: bool = False
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Camera.project_stereo with this bf: (uv (...,2), uR = u - bf/z (...), z (...))."""
+        return self.camera.project_stereo(X_c, self.bf, z_min, front)

@@ -7,17 +7,14 @@ import re
 import sys
 
 from ..errors import ConfigError
+from .parsers import add_command
 
 LIVE_MAX_FRAMES = 900  # a live camera: frames read (30 s at 30 Hz) unless Ctrl-C stops earlier
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "calibrate", help="calibrate a camera from a chessboard video / image folder / live camera",
-        description="Find a printed chessboard in the frames, pick views that cover the image and the board poses, "
-                    "and calibrate (OpenCV: fx, fy, cx, cy, k1, k2, p1, p2). Writes the plain YAML that --calib "
-                    "reads, and prints the reprojection error. Film the board from many angles and distances, "
-                    "into the image corners too.")
+    p = add_command(subparsers, "calibrate", run,
+                    "calibrate a camera from a chessboard video / image folder / live camera")
     p.add_argument("input", help="video file, image folder, or a live camera (0, /dev/video0) / stream URL")
     p.add_argument("--board", required=True, metavar="COLSxROWS",
                    help="inner corners of the chessboard, e.g. 9x6 for a board of 10 x 7 squares")
@@ -28,7 +25,6 @@ def register(subparsers) -> None:
     p.add_argument("--max-frames", type=int, default=None,
                    help=f"frames read (default: all of a file; {LIVE_MAX_FRAMES} of a live camera, or until Ctrl-C)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=run)
 
 
 def _board(spec: str) -> tuple[int, int]:
@@ -50,6 +46,9 @@ def _frames(seq, limit: int | None):
 
 
 def run(args) -> int:
+    """Find a printed chessboard in the frames, pick views that cover the image and the board poses, and calibrate
+    (OpenCV: fx, fy, cx, cy, k1, k2, p1, p2). Writes the plain YAML that --calib reads, and prints the reprojection
+    error. Film the board from many angles and distances, into the image corners too."""
     from ..camera.calibrate import calibrate, calibration_yaml
     from ..io.live import LiveSequence, is_live_source
     from ..io.sequences import open_sequence

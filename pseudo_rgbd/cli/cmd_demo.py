@@ -9,31 +9,18 @@ trajectory.png (estimate vs truth, top view).
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import ModelError
-from ..paths import MODELS_DIR
+from ..paths import MODELS_DIR, model_source_hint, resolve_model_dir
 
 DEMO_SEED = 0  # models/synthetic is trained on seeds >= 1
 DEMO_FRAMES = 300
 DEMO_SIZE = (320, 240)
-# SLAM overrides for models/synthetic (also used by tools/bench_loop.py's room cases):
-# * kf_weak_ratio 0.3: its small network (128x96, AbsRel ~0.26) re-detects few of a keyframe's points, so
-#   ORB-SLAM2's keyframe rule (points seen by >= 2 keyframes) fires late and the lap ends with too few
-#   keyframes to close its loop (3 threaded runs each: ATE 0.086-0.094 m with it, 0.126-0.187 m without);
-# * local_mapping_thread false + kf_min_frames 6: local mapping and loop closing run inline after each
-#   keyframe (at most one every 6 frames), so the result no longer depends on the machine's load and is
-#   the same on every run. Measured on the demo video (session 4, `run ... --set`, one run each since the
-#   result is deterministic): ATE 1.36 / 1.40 / 1.47 / 1.60 % of the path with kf_min_frames 3 / 4 / 6 / 8
-#   (loop closed with 6), 1.50 % with 0 (137 keyframes, 340 s); threaded: 1.69 and 2.49 % (2 runs).
-# * ba_depth_sigma 30: how far local BA trusts this network's depth (configs/slam/tum.yaml has 100 for
-#   models/7scenes-v1). Demo video, session 9 (deterministic): ATE 1.56 / 1.16 / 1.94 % of the path at 10 / 30 / 100.
-# None is a default of configs/slam/tum.yaml: on 7-Scenes kf_weak_ratio costs accuracy and the
-# threaded mode keeps tracking real-time.
-SYNTHETIC_SLAM_SET = ["kf_weak_ratio=0.3", "local_mapping_thread=false", "kf_min_frames=6", "ba_depth_sigma=30"]
 
 
 def register(sub) -> None:
@@ -41,7 +28,7 @@ def register(sub) -> None:
                        description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
     p.add_argument("--frames", type=int, default=DEMO_FRAMES, help="number of frames to generate")
-    p.add_argument("--model", default=str(MODELS_DIR / "synthetic"), help="model folder (default models/synthetic)")
+    p.add_argument("--model", default=None, help="model folder, or NAME of models/NAME (default models/synthetic)")
     p.add_argument("--depth", choices=["net", "sensor"], default="net",
                    help="net: pseudo-RGBD from the model (default); sensor: the generator's exact depth")
     p.add_argument("--rerun", choices=("off", "save", "spawn", "serve", "connect"), default="save",
@@ -60,8 +47,10 @@ def run_demo(args) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    if args.depth == "net" and not (Path(args.model) / "depth.onnx").exists():
-        raise ModelError(f"model folder {args.model}: expected depth.onnx (train one with `pseudo-rgbd train`)")
+    args.model = resolve_model_dir(args.model) if args.model else MODELS_DIR / "synthetic"
+    if args.depth == "net" and not (args.model / "depth.onnx").exists():
+        raise ModelError(f"model folder {args.model}: expected depth.onnx ({model_source_hint()}; or train one "
+                         "with `pseudo-rgbd train`)")
 
     t0 = time.perf_counter()
     seq = generate("room", args.frames, DEMO_SIZE[0], DEMO_SIZE[1], seed=DEMO_SEED)
@@ -71,7 +60,7 @@ def run_demo(args) -> int:
 
     run_args = [str(out / "video.mp4"), "--calib", str(out / "cam.yaml"), "--out", str(out), "--rerun", args.rerun]
     if args.depth == "net":
-        run_args += ["--model", str(args.model), "--set", *SYNTHETIC_SLAM_SET]
+        run_args += ["--model", str(args.model), "--preset", "synthetic"]  # configs/presets/synthetic.yaml
     else:  # the TUM folder written beside the video carries the exact depth
         run_args = [str(out), "--depth", "sensor", "--out", str(out), "--rerun", args.rerun]
     if args.rerun_url:
@@ -97,7 +86,7 @@ def run_demo(args) -> int:
         "wall_s_total": time.perf_counter() - t0, "wall_s_generate": t_gen}, indent=2))
     print(report)
     print(f"[demo] outputs in {out}/ (report.md, trajectory.png, trajectory.tum, mesh.ply, recording.rrd); "
-          f"view the recording with: .venv/bin/rerun {out}/recording.rrd")
+          f"view the recording with: {Path(sys.executable).parent / 'rerun'} {out}/recording.rrd")
     return 0
 
 

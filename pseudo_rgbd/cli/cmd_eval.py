@@ -4,53 +4,46 @@
   eval ate    evo-style APE (and RPE with --rpe) between a reference and an estimate
   eval mesh   dense mesh vs a reference mesh (accuracy / completeness within --dist), aligned by the trajectories
   eval reprojection  how well trajectories explain the images (epipolar error; reprojection through sensor depth)
-  eval depth  depth metrics (registered by pseudo_rgbd.learning.eval_cli when it is installed)
+  eval depth  depth metrics of an exported model against a sequence's sensor depth (pseudo_rgbd.eval.depth_model)
   eval consistency  scale consistency of a depth model over a sequence (same module)
-Each sub-subcommand is registered by a small `_register_*` function.
+Each sub-subcommand is registered by a small `_register_*` function (cli.parsers.add_command); the docstring of
+its `_run_*` function is the description atop its --help.
+
+  pseudo-rgbd eval depth --model models/NAME --data PATH [--frames A:B:C] [--max-depth 10] [--min-depth 0.1]
+                         [--no-median] [--crop none|garg|eigen|nyu] [--mask-dir DIR [--outside]] [--json FILE]
+Each frame with ground-truth depth is predicted, median-scaled per image (unless --no-median) and scored; metrics
+are averaged over images (keys: pseudo_rgbd.eval.depth_model).  With --mask-dir (one PNG per source frame, nonzero
+= in the region, e.g. the masks/ of `pseudo-rgbd synth --moving N`) the metrics cover the region's pixels only
+(--outside: the rest), while the median scale still comes from the whole image.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import math
 from pathlib import Path
 
 from ..errors import TrajectoryError
-
-_DEPTH_MODULE = "pseudo_rgbd.learning.eval_cli"
+from .parsers import add_command
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "eval", help="evaluate trajectories (KITTI odometry, ATE/RPE), depth and dense meshes",
-        description="Evaluate estimated trajectories against ground truth.",
-    )
+    p = add_command(subparsers, "eval", lambda args: _no_subcommand(p),
+                    "evaluate trajectories (KITTI odometry, ATE/RPE), depth and dense meshes",
+                    "Evaluate estimated trajectories against ground truth.")
     sub = p.add_subparsers(dest="eval_command", metavar="WHAT")
     _register_kitti(sub)
     _register_ate(sub)
     _register_mesh(sub)
     _register_reprojection(sub)
     _register_depth(sub)
-    p.set_defaults(func=lambda args: _no_subcommand(p))
+    _register_consistency(sub)
 
 
 def _no_subcommand(p: argparse.ArgumentParser) -> int:
     p.print_help()
     return 2
-
-
-def _register_depth(sub) -> None:
-    """Add `eval depth` from the learning package if it is present."""
-    try:
-        mod = importlib.import_module(_DEPTH_MODULE)
-    except ModuleNotFoundError as e:
-        if e.name in (_DEPTH_MODULE, "pseudo_rgbd.learning"):
-            return
-        raise
-    mod.register_eval_depth(sub)
-    mod.register_eval_consistency(sub)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -60,11 +53,7 @@ def _register_depth(sub) -> None:
 def _register_kitti(sub) -> None:
     from ..eval.kitti_odometry import ALIGNMENTS
 
-    p = sub.add_parser(
-        "kitti", help="KITTI odometry metrics, as kitti-odom-eval",
-        description="KITTI odometry devkit metrics (segments 100..800 m) plus ATE and RPE, with kitti-odom-eval's "
-        "conventions. Files are DIR/SS.txt in KITTI format (plain, or indexed 'frame + 12 numbers').",
-    )
+    p = add_command(sub, "kitti", _run_kitti, "KITTI odometry metrics, as kitti-odom-eval")
     p.add_argument("--gt-dir", required=True, type=Path, help="folder of ground-truth poses SS.txt")
     p.add_argument("--est-dir", required=True, type=Path, help="folder of estimated poses SS.txt")
     p.add_argument("--seqs", nargs="+", default=None, metavar="SS",
@@ -73,7 +62,6 @@ def _register_kitti(sub) -> None:
                    help="alignment of the estimate before evaluation (default 7dof)")
     p.add_argument("--json", type=Path, default=None, help="write {'sequences': {SS: metrics}} to this file")
     p.add_argument("--plot", type=Path, default=None, metavar="DIR", help="write DIR/sequence_SS.png top views (x-z)")
-    p.set_defaults(func=_run_kitti)
 
 
 def _fmt(v: float, nd: int = 4) -> str:
@@ -81,6 +69,8 @@ def _fmt(v: float, nd: int = 4) -> str:
 
 
 def _run_kitti(args) -> int:
+    """KITTI odometry devkit metrics (segments 100..800 m) plus ATE and RPE, with kitti-odom-eval's conventions.
+    Files are DIR/SS.txt in KITTI format (plain, or indexed 'frame + 12 numbers')."""
     from ..eval.kitti_odometry import evaluate_kitti_dirs
 
     results = evaluate_kitti_dirs(args.gt_dir, args.est_dir, args.seqs, args.align)
@@ -116,16 +106,17 @@ def _run_kitti(args) -> int:
 # eval ate
 
 
+def _add_ref_est(p, ref_help: str, est_help: str) -> None:
+    """--ref and --est, the reference and the estimate that `eval ate` and `eval mesh` compare."""
+    p.add_argument("--ref", required=True, type=Path, help=ref_help)
+    p.add_argument("--est", required=True, type=Path, help=est_help)
+
+
 def _register_ate(sub) -> None:
     from ..eval.ate import ALIGNMENTS
 
-    p = sub.add_parser(
-        "ate", help="absolute trajectory error (evo APE), optionally RPE",
-        description="APE/ATE of an estimate against a reference, as evo computes it: nearest-timestamp association "
-        "within --max-diff, Umeyama alignment, translation error statistics.",
-    )
-    p.add_argument("--ref", required=True, type=Path, help="reference (ground-truth) trajectory file")
-    p.add_argument("--est", required=True, type=Path, help="estimated trajectory file")
+    p = add_command(sub, "ate", _run_ate, "absolute trajectory error (evo APE), optionally RPE")
+    _add_ref_est(p, "reference (ground-truth) trajectory file", "estimated trajectory file")
     p.add_argument("--format", choices=("tum", "kitti", "euroc"), default=None,
                    help="file format (euroc: reference is an EuRoC CSV, estimate TUM); default: detected")
     p.add_argument("--align", choices=ALIGNMENTS, default="se3",
@@ -137,10 +128,11 @@ def _register_ate(sub) -> None:
     p.add_argument("--plot", type=Path, default=None, metavar="PNG", help="write a top view of reference vs aligned estimate")
     p.add_argument("--plot-plane", choices=("auto", "xy", "xz", "yz"), default="auto",
                    help="plot plane, first axis right (default auto: the two largest extents of the reference)")
-    p.set_defaults(func=_run_ate)
 
 
 def _run_ate(args) -> int:
+    """APE/ATE of an estimate against a reference, as evo computes it: nearest-timestamp association within
+    --max-diff, Umeyama alignment, translation error statistics."""
     from ..eval.ate import STAT_KEYS, ate, rpe, summary
     from ..io.trajectory import detect_format, read_trajectory
 
@@ -191,16 +183,8 @@ def _run_ate(args) -> int:
 def _register_mesh(sub) -> None:
     from ..eval.ate import ALIGNMENTS
 
-    p = sub.add_parser(
-        "mesh", help="dense mesh vs a reference mesh (accuracy, completeness)",
-        description="Compare an estimated mesh (e.g. a run's mesh.ply) with a reference mesh. With --ref-traj and "
-        "--est-traj the estimated mesh is first moved into the reference frame by the trajectory alignment "
-        "(timestamp association, Umeyama on positions, as `eval ate`). Accuracy: fraction of estimated vertices "
-        "within --dist of the reference surface; completeness: fraction of points sampled on the reference "
-        "surface within --dist of the estimated surface.",
-    )
-    p.add_argument("--ref", required=True, type=Path, help="reference mesh (e.g. tools/reference_mesh.py's mesh.ply)")
-    p.add_argument("--est", required=True, type=Path, help="estimated mesh (a run's mesh.ply)")
+    p = add_command(sub, "mesh", _run_mesh, "dense mesh vs a reference mesh (accuracy, completeness)")
+    _add_ref_est(p, "reference mesh (e.g. tools/reference_mesh.py's mesh.ply)", "estimated mesh (a run's mesh.ply)")
     p.add_argument("--ref-traj", type=Path, default=None, help="reference trajectory (e.g. the run's groundtruth.tum)")
     p.add_argument("--est-traj", type=Path, default=None, help="estimated trajectory (the run's trajectory.tum)")
     p.add_argument("--align", choices=ALIGNMENTS, default="se3",
@@ -210,10 +194,14 @@ def _register_mesh(sub) -> None:
     p.add_argument("--max-diff", type=float, default=0.01, help="max. timestamp difference for association, s (0.01)")
     p.add_argument("--samples", type=int, default=100_000, help="points sampled on the reference for completeness")
     p.add_argument("--json", type=Path, default=None, help="write the metrics to this JSON file")
-    p.set_defaults(func=_run_mesh)
 
 
 def _run_mesh(args) -> int:
+    """Compare an estimated mesh (e.g. a run's mesh.ply) with a reference mesh. With --ref-traj and --est-traj the
+    estimated mesh is first moved into the reference frame by the trajectory alignment (timestamp association,
+    Umeyama on positions, as `eval ate`). Accuracy: fraction of estimated vertices within --dist of the reference
+    surface; completeness: fraction of points sampled on the reference surface within --dist of the estimated
+    surface."""
     from ..eval.mesh import evaluate_mesh, load_mesh
     from ..io.trajectory import read_trajectory
 
@@ -249,16 +237,8 @@ def _run_mesh(args) -> int:
 
 
 def _register_reprojection(sub) -> None:
-    p = sub.add_parser(
-        "reprojection", help="how well trajectories explain the images (epipolar and depth reprojection "
-        "errors of ORB matches)",
-        description="Match ORB features between frames k and k+GAP of a sequence and report, for each "
-        "trajectory's relative poses, (1) the epipolar (Sampson) error of the matches (px): it needs no depth "
-        "and takes trajectories of any scale, e.g. pseudo-RGBD or monocular runs; (2) when the sequence has "
-        "depth, the reprojection error (px) of the matches lifted by that depth: this one needs metric "
-        "trajectories (sensor-depth runs, ground truth). No ground truth is needed: it checks a reference "
-        "trajectory and an estimate on the same matches.",
-    )
+    p = add_command(sub, "reprojection", _run_reprojection,
+                    "how well trajectories explain the images (epipolar and depth reprojection errors of ORB matches)")
     p.add_argument("input", help="sequence (7-Scenes, TUM, KITTI, video, synthetic folder); depth optional")
     p.add_argument("--traj", type=Path, action="append", default=[], metavar="FILE",
                    help="trajectory to check (TUM/KITTI/EuRoC; repeatable)")
@@ -273,10 +253,14 @@ def _register_reprojection(sub) -> None:
     p.add_argument("--json", type=Path, default=None,
                    help="write {name: {'epipolar': statistics, 'reprojection': statistics}} to this JSON file")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=_run_reprojection)
 
 
 def _run_reprojection(args) -> int:
+    """Match ORB features between frames k and k+GAP of a sequence and report, for each trajectory's relative
+    poses, (1) the epipolar (Sampson) error of the matches (px): it needs no depth and takes trajectories of any
+    scale, e.g. pseudo-RGBD or monocular runs; (2) when the sequence has depth, the reprojection error (px) of the
+    matches lifted by that depth: this one needs metric trajectories (sensor-depth runs, ground truth). No ground
+    truth is needed: it checks a reference trajectory and an estimate on the same matches."""
     import numpy as np
 
     from ..eval.reprojection import (epipolar_errors, error_summary, match_pairs, poses_for_pairs,
@@ -318,6 +302,82 @@ def _run_reprojection(args) -> int:
     if args.json:
         _write_json(args.json, out)
         print(f"wrote {args.json}")
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------
+# eval depth, eval consistency
+
+
+def _add_model_command(sub, name: str, func, help: str, data_help: str) -> argparse.ArgumentParser:
+    """A depth-model evaluation (add_command) with its --model, --data and --frames; returns its parser."""
+    p = add_command(sub, name, func, help)
+    p.add_argument("--model", required=True, type=Path, help="model folder (models/NAME)")
+    p.add_argument("--data", required=True, help=data_help)
+    p.add_argument("--frames", default=None, metavar="A:B:C", help="frames START:STOP:STEP (default all)")
+    return p
+
+
+def _register_depth(sub) -> None:
+    from ..eval.depth_model import CROP_CHOICES
+
+    p = _add_model_command(sub, "depth", _run_depth, "depth metrics (AbsRel, RMSE, delta<1.25^k) of a model "
+                           "against sensor depth", "sequence with depth (7-Scenes, TUM RGB-D, ...)")
+    p.add_argument("--max-depth", type=float, default=10.0, help="ignore GT beyond and cap predictions at, m (10)")
+    p.add_argument("--min-depth", type=float, default=0.1, help="ignore GT below and clip predictions at, m (0.1)")
+    p.add_argument("--no-median", action="store_true", help="no per-image median scaling (metric models)")
+    p.add_argument("--crop", choices=CROP_CHOICES, default="none", help="evaluation crop (none)")
+    p.add_argument("--mask-dir", type=Path, default=None,
+                   help="folder of per-frame PNG masks (k-th file = source frame k, nonzero = region): score only "
+                   "the region's pixels, e.g. the masks/ of `synth --moving N`; the median scale uses the whole image")
+    p.add_argument("--outside", action="store_true", help="with --mask-dir: score the pixels outside the masks")
+    p.add_argument("--calib", type=Path, default=None,
+                   help="calibration file overriding the sequence's; its depth_* keys register an unregistered "
+                   "depth camera to the colour images (e.g. configs/calib/7scenes-color.yaml)")
+    p.add_argument("--json", type=Path, default=None, help="write the metrics to this JSON file")
+    p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (2)")
+
+
+def _run_depth(args) -> int:
+    """Predict depth for each frame of --data with --model and compare it with the sequence's ground-truth depth
+    (Eigen metrics; per-image median scaling unless --no-median)."""
+    from ..eval.depth_model import evaluate_depth_model
+
+    res = evaluate_depth_model(args.model, args.data, args.frames, args.max_depth, args.min_depth, args.crop,
+                               args.json, median_scaling=not args.no_median, num_threads=args.threads,
+                               mask_dir=args.mask_dir, outside=args.outside, calib=args.calib)
+    where = "" if res["region"] is None else f", {res['region']} the masks"
+    print(f"depth metrics over {res['n_images']} images ({'median-scaled' if res['median_scaling'] else 'raw'}, "
+          f"{res['min_depth']}-{res['max_depth']} m, crop {res['crop']}{where})")
+    keys = ("abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "a1", "a2", "a3")
+    print("  " + " ".join(f"{k:>9}" for k in keys))
+    print("  " + " ".join(f"{res[k]:9.4f}" for k in keys))
+    if args.json:
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _register_consistency(sub) -> None:
+    p = _add_model_command(sub, "consistency", _run_consistency,
+                           "scale consistency of a depth model over a sequence with depth + poses",
+                           "sequence with depth and poses (7-Scenes, TUM RGB-D, ...)")
+    p.add_argument("--threshold", type=float, default=0.05, help="inlier distance, m (0.05)")
+    p.add_argument("--max-depth", type=float, default=10.0, help="cap of GT and predictions, m (10)")
+    p.add_argument("--subsample", type=int, default=4, help="pixel step of the back-projection (4)")
+    p.add_argument("--json", type=Path, default=None, help="write the result to this JSON file")
+    p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (2)")
+
+
+def _run_consistency(args) -> int:
+    """One global scale for all predictions; reports scale_cv (std/mean of per-image median ratios) and the Open3D
+    registration fitness / inlier RMSE of consecutive frames moved with the ground-truth poses (higher fitness,
+    lower RMSE and scale_cv = more consistent)."""
+    from ..eval.depth_model import evaluate_consistency
+
+    r = evaluate_consistency(args.model, args.data, args.frames, args.threshold, args.max_depth, args.subsample,
+                             num_threads=args.threads, json=args.json)
+    print(f"consistency over {r['n_images']} images, {r['pairs']} pairs (global scale {r['global_scale']:.4f}): "
+          f"scale_cv {r['scale_cv']:.4f}  fitness {r['fitness']:.4f}  inlier_rmse {r['inlier_rmse']:.4f} m")
     return 0
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import signal
@@ -11,9 +10,10 @@ import threading
 import time
 from pathlib import Path
 
-from ..api import default_model_dir, depth_and_motion, load_configs
+from ..api import default_model_dir, depth_and_motion
 from ..camera import Camera
 from ..errors import ConfigError, ModelError
+from ..paths import model_source_hint, resolve_model_dir
 
 
 def register(subparsers) -> None:
@@ -37,20 +37,21 @@ def register(subparsers) -> None:
                    help="depth source: the depth network (pseudo-RGBD, default) or the sequence's depth maps")
     p.add_argument("--out", default="out/run", help="output folder (default out/run)")
     p.add_argument("--frames", default=None, metavar="A:B:C", help="frame selection START:STOP:STEP")
-    p.add_argument("--preset", choices=("auto", "indoor", "driving"), default="auto",
-                   help="indoor (configs/slam/tum.yaml, dense map to 4 m) or driving (configs/slam/kitti.yaml, dense "
-                        "map to 30 m); auto (default): driving for KITTI sequences, indoor for everything else, so "
-                        "a dashcam video needs --preset driving")
-    p.add_argument("--config", default=None, help="SLAM config YAML (default configs/slam/kitti.yaml for KITTI, "
-                                                   "else configs/slam/tum.yaml)")
+    p.add_argument("--preset", choices=("auto", "indoor", "driving", "synthetic"), default="auto",
+                   help="settings (configs/presets/NAME.yaml): indoor (dense map to 4 m), driving (dense map to 30 m) "
+                        "or synthetic (the demo's, for models/synthetic); auto (default, printed): driving for KITTI "
+                        "sequences and images wider than 2.5:1, else indoor, so a 16:9 dashcam video needs "
+                        "--preset driving")
+    p.add_argument("--config", default=None, metavar="YAML",
+                   help="your own preset file instead of --preset: sections slam, loop, dense, viz, optionally "
+                        "'base: indoor' to start from a shipped preset (docs/CONFIG.md)")
     p.add_argument("--motion", choices=("pose_net", "constant_velocity"), default=None,
                    help="initial pose of each frame (default: from the config; with --depth sensor "
                         "constant_velocity, since the pose network's translation is not metric)")
-    p.add_argument("--loop-config", default=None,
-                   help="loop-closing / relocalisation config YAML (default configs/loop.yaml)")
-    p.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
-                   help="config overrides, e.g. --set n_features=1500 bf=60 (keys of configs/slam/*.yaml) "
-                        "loop.min_score_hops=1 (loop.KEY: keys of configs/loop.yaml)")
+    p.add_argument("--set", nargs="+", default=[], metavar="SECTION.KEY=VALUE",
+                   help="setting overrides, e.g. --set slam.n_features=1500 loop.min_score_hops=1 dense.voxel_size=0.05 "
+                        "(every key: docs/CONFIG.md); a key without its section is read from the one section that "
+                        "has it")
     p.add_argument("--no-loop", action="store_true", help="disable loop detection / correction (relocalisation stays on)")
     p.add_argument("--no-dense", action="store_true", help="disable the dense TSDF map (mesh.ply, dense_points.ply)")
     p.add_argument("--rerun", choices=("off", "save", "spawn", "serve", "connect"), default="save",
@@ -83,10 +84,6 @@ def register(subparsers) -> None:
                         "relocalises as soon as it can")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
-
-
-def _is_kitti(seq) -> bool:
-    return type(seq).__name__ == "KittiSequence"
 
 
 def _stop_on_signals(stopped: threading.Event) -> dict:
@@ -152,7 +149,8 @@ def run(args) -> int:
     if args.rerun_url and args.rerun != "connect":
         raise ConfigError(f"--rerun-url {args.rerun_url}: only used with --rerun connect (got --rerun {args.rerun})")
     seq, live = _open_input(args)
-    kitti, cfg_path, cfg, loop_cfg = _configs(args, seq, live)
+    st = _configs(args, seq, live)
+    cfg, loop_cfg = st.slam, st.loop
     out = Path(args.out)
     model, model_dir, adapt_info = _model(args, seq, cfg, out)
     depth, motion = _depth_and_motion(args, cfg, model, model_dir)
@@ -166,14 +164,14 @@ def run(args) -> int:
     if args.pose_out:
         system.observers.append(PoseJournal(sys.stdout if args.pose_out == "-" else Path(args.pose_out)))
     unit = _metres_per_unit(args, cfg, model, adapt_info)
-    system.observers.extend(make_observers(args, system.cam, out, kitti, unit))
+    system.observers.extend(make_observers(args, system.cam, out, st.dense, st.viz, unit))
     saved, map_info = _start_map(args, system, loop_cfg, model, model_dir)
     gt_poses = seq.gt_poses() if hasattr(seq, "gt_poses") else None
     extra = {"input": str(args.input), "frame_selection": args.frames, "calib": args.calib,
-             "camera": seq.camera.to_dict(), "config": str(cfg_path), "depth": args.depth,
+             "camera": seq.camera.to_dict(), "preset": st.preset, "depth": args.depth,
              "model": str(model_dir) if model is not None else None, "motion_model": motion.kind,
-             "loop_closing": not args.no_loop, "slam_config": system.cfg.to_dict(),
-             "loop_config": dataclasses.asdict(loop_cfg), "adapt": adapt_info,
+             "loop_closing": not args.no_loop, "config": st.replace(slam=system.cfg).to_dict(),
+             "adapt": adapt_info,
              "live": live, "realtime": bool(args.realtime or live),
              # filled while the sequence is read
              "unreadable_frames": getattr(seq, "unreadable", []), "dropped_frames": getattr(seq, "dropped", []),
@@ -224,13 +222,19 @@ def _open_input(args):
 
 
 def _configs(args, seq, live: bool):
-    """(driving preset?, SLAM config path, SlamConfig, LoopConfig) after --preset, --config, --set, --deterministic,
-    --motion; the flags that need no model are checked here too."""
-    from ..slam.config import default_config_path
+    """The run's Settings after --preset (auto: printed), --config, --set, --deterministic, --motion; the flags that
+    need no model are checked here too."""
+    from ..settings import auto_preset, load_settings
 
-    kitti = _is_kitti(seq) if args.preset == "auto" else args.preset == "driving"  # the driving preset
-    cfg_path = Path(args.config) if args.config else default_config_path("kitti" if kitti else "tum")
-    cfg, loop_cfg = load_configs(cfg_path, args.set, args.loop_config)
+    if args.config and args.preset != "auto":
+        raise ConfigError(f"--config {args.config} and --preset {args.preset}: pass one (a preset file may say "
+                          f"'base: {args.preset}')")
+    preset = Path(args.config) if args.config else args.preset
+    if preset == "auto":
+        preset, why = auto_preset(seq, seq.camera)
+        print(f"[run] preset {preset} ({why})", file=sys.stderr)
+    st = load_settings(preset, args.set)
+    cfg = st.slam
     if args.deterministic:
         if args.realtime or live:
             raise ConfigError("--deterministic: frames dropped by --realtime or a live source differ between runs")
@@ -251,14 +255,14 @@ def _configs(args, seq, live: bool):
         from ..slam.map_io import read_manifest
 
         read_manifest(args.load_map)  # a wrong folder fails before any work
-    return kitti, cfg_path, cfg, loop_cfg
+    return st.replace(slam=cfg)
 
 
 def _model(args, seq, cfg, out: Path):
     """(OnnxModel or None, model folder, adapt info or None): --model or the input's default, adapted first with
     --adapt; a sequence without depth maps is refused for --depth sensor."""
     model = None
-    model_dir = Path(args.model) if args.model else default_model_dir(seq)
+    model_dir = resolve_model_dir(args.model) if args.model else default_model_dir(seq)
     adapt_info = None
     if args.adapt:
         from ..learning.adapt import adapt_cached
@@ -280,6 +284,8 @@ def _model(args, seq, cfg, out: Path):
             try:
                 model = load_model(model_dir)
             except ModelError as e:
+                if not model_dir.is_dir():  # say where the models are looked for and how to point elsewhere
+                    raise ModelError(f"{e}; {model_source_hint()}; or use --depth sensor") from None
                 raise ModelError(f"{e}; pass --model models/NAME or --depth sensor") from None
     if args.depth == "sensor":
         has_depth = seq.has_depth() if hasattr(seq, "has_depth") else (len(seq) and seq[0].depth is not None)

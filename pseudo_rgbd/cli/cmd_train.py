@@ -40,6 +40,7 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from ..learning.config import commented_yaml, load_config
     from ..learning.train import export_trained, train
+    from ..synth import generate
 
     overrides = list(args.overrides)
     if args.out:
@@ -54,7 +55,7 @@ def run(args) -> int:
         print("[train] v3 teacher 'standin': pseudo depth faked from the sensor depth (tests/measurements only; "
               "bring a real teacher, e.g. LeReS exported to ONNX, with --teacher model.onnx)", file=sys.stderr)
     resume = False if args.fresh else args.resume
-    res = train(cfg, resume=resume, device=args.device, init=args.init)
+    res = train(cfg, resume=resume, device=args.device, init=args.init, generate=generate)
     if res.checkpoint is None:  # not rank 0
         return 0
     print(f"[train] stopped at iteration {res.iteration} ({res.stop_reason}); {res.samples_per_s:.2f} samples/s; "

@@ -37,6 +37,7 @@ def register(subparsers) -> None:
 
 def run_build(args) -> int:
     from ..slam.loop.vocab_data import collect_descriptors
+    from ..synth import generate
     from ..slam.loop.vocabulary import train_vocabulary
 
     if args.k < 2 or args.levels < 1:
@@ -46,7 +47,7 @@ def run_build(args) -> int:
     if not str(args.out).endswith(".npz"):
         raise ConfigError(f"--out {args.out}: expected a .npz file name")
     t0 = time.time()
-    desc, ids = collect_descriptors(args.inputs, args.features, args.every, args.max_width)
+    desc, ids = collect_descriptors(args.inputs, args.features, args.every, args.max_width, generate=generate)
     t1 = time.time()
     meta = {"inputs": list(args.inputs), "features": args.features, "every": args.every,
             "max_width": args.max_width}

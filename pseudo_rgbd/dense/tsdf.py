@@ -35,7 +35,8 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class DenseConfig:
-    """TSDF settings; the SLAM YAML's ``dense:`` section uses exactly these names (plus ``preset``)."""
+    """TSDF settings (lengths in metres), the ``dense`` section of a preset (configs/presets/*.yaml); the defaults
+    are for handheld indoor video, configs/presets/driving.yaml has the driving ones."""
 
     voxel_size: float = 0.02  # m, voxel edge length
     sdf_trunc: float = 0.08  # m, TSDF truncation distance (>= 2 voxels is sensible)
@@ -55,17 +56,6 @@ class DenseConfig:
     queue_size: int = 32  # bounded keyframe queue of the worker; a put waits only when it is full
     device: str = "CPU:0"  # Open3D device
 
-    @staticmethod
-    def indoor(**kw) -> "DenseConfig":
-        """Defaults for handheld indoor video (e.g. 7-Scenes, TUM)."""
-        return replace(DenseConfig(), **kw)
-
-    @staticmethod
-    def driving(**kw) -> "DenseConfig":
-        """Defaults for driving video (e.g. KITTI)."""
-        base = DenseConfig(voxel_size=0.15, sdf_trunc=0.6, depth_min=1.0, depth_max=30.0)
-        return replace(base, **kw)
-
     def in_units(self, metres_per_unit: float) -> "DenseConfig":
         """The same config for depth and poses in other units (e.g. network depth in model units).
 
@@ -82,16 +72,11 @@ class DenseConfig:
 
     @staticmethod
     def from_dict(d: dict | None, source: str = "dense") -> "DenseConfig":
-        """Config from a YAML mapping; ``preset: indoor|driving`` picks the defaults the other keys override.
+        """Config from a YAML mapping (a preset's ``dense`` section) over the defaults.
 
         Raises ConfigError naming the key for unknown keys or bad values.
         """
-        d = dict(d or {})
-        preset = d.pop("preset", "indoor")
-        if preset not in ("indoor", "driving"):
-            raise ConfigError(f"{source}: field 'preset': expected 'indoor' or 'driving', got {preset!r}")
-        base = DenseConfig.indoor() if preset == "indoor" else DenseConfig.driving()
-        cfg = fill_flat_dataclass(DenseConfig, d, source, base=base, nullable=("consistency_threshold",))
+        cfg = fill_flat_dataclass(DenseConfig, d, source, nullable=("consistency_threshold",))
         cfg.validate(source)
         return cfg
 
@@ -201,7 +186,7 @@ def consistency_mask(
     if len(us) == 0:
         return keep
     uv = np.stack([us, vs], 1).astype(np.float64)
-    X = camera.backproject(uv, depth[vs, us])
+    X = camera.unproject(uv, depth[vs, us])
     X_r = X @ T_ref_cur[:3, :3].T + T_ref_cur[:3, 3]
     uv_r, z = camera.project(X_r)
     ur = np.rint(uv_r[:, 0]).astype(np.int64)

@@ -17,7 +17,6 @@ import json
 import os
 import queue
 import resource
-import threading
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -25,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..background import BackgroundWorker
 from ..camera import Camera
 from ..procs import children_ignore_sigint, exit_with_parent
 from .tsdf import DenseConfig, MeshData, TSDFMap, save_geometry
@@ -139,22 +139,20 @@ def _cpu_s() -> float:
     return float(r.ru_utime + r.ru_stime)
 
 
-def _serve(inbox, outbox, cfg: DenseConfig, camera: Camera, mode: str = "thread",
-           parent_pid: int | None = None) -> None:
-    """Worker loop (thread or child process of ``parent_pid``): consume messages until 'finish' or 'stop'."""
-    failed: str | None = None
-    if mode == "process":
-        import signal
+def _serve(inbox, outbox, cfg: DenseConfig, camera: Camera, parent_pid: int | None = None) -> None:
+    """Worker loop of the child process of ``parent_pid``: consume messages until 'finish' or 'stop'."""
+    import signal
 
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # the run finishes the map after Ctrl-C
-        exit_with_parent(parent_pid)  # no orphan after a kill -9 of the run
-        if cfg.worker_nice > 0:
-            try:
-                os.nice(cfg.worker_nice)
-            except OSError:
-                pass
+    failed: str | None = None
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the run finishes the map after Ctrl-C
+    exit_with_parent(parent_pid)  # no orphan after a kill -9 of the run
+    if cfg.worker_nice > 0:
+        try:
+            os.nice(cfg.worker_nice)
+        except OSError:
+            pass
     try:
-        server = _Server(cfg, camera, mode)
+        server = _Server(cfg, camera, "process")
     except Exception:
         failed = traceback.format_exc()
         outbox.put(("error", failed))
@@ -195,28 +193,30 @@ class DenseWorker:
         self.mode = mode or cfg.worker
         self._error: str | None = None
         self._done = False
-        if self.mode == "inline":
-            self._server = _Server(cfg, camera, "inline")
-        elif self.mode == "thread":
-            self._inbox, self._outbox = queue.Queue(cfg.queue_size), queue.Queue()
-            self._runner = threading.Thread(
-                target=_serve, args=(self._inbox, self._outbox, cfg, camera, "thread"), daemon=True,
-                name="dense-worker"
-            )
-            self._runner.start()
+        if self.mode in ("inline", "thread"):
+            self._server = _Server(cfg, camera, self.mode)
+        if self.mode == "thread":  # the run's BackgroundWorker; replies (the result) come through the outbox
+            self._outbox = queue.Queue()
+            self._bg = BackgroundWorker("dense-worker", self._handle_in_thread, maxsize=cfg.queue_size)
         elif self.mode == "process":
             import multiprocessing as mp
 
             ctx = mp.get_context("spawn")
             self._inbox, self._outbox = ctx.Queue(cfg.queue_size), ctx.Queue()
             self._runner = ctx.Process(
-                target=_serve, args=(self._inbox, self._outbox, cfg, camera, "process", os.getpid()), daemon=True,
+                target=_serve, args=(self._inbox, self._outbox, cfg, camera, os.getpid()), daemon=True,
                 name="dense-worker"
             )
             with children_ignore_sigint():
                 self._runner.start()
-        else:
+        elif self.mode != "inline":
             raise ValueError(f"DenseWorker mode {self.mode!r}: expected 'process', 'thread' or 'inline'")
+
+    def _handle_in_thread(self, msgs: list) -> None:
+        for msg in msgs:
+            reply = self._server.handle(msg, idle=self._bg.queue_len == 0)
+            if reply is not None:
+                self._outbox.put(reply)
 
     # --- producer side ------------------------------------------------------------------------
     def _put(self, msg: tuple) -> None:
@@ -230,6 +230,9 @@ class DenseWorker:
             reply = self._server.handle(msg, idle=True)
             if reply is not None:
                 self._take(reply)
+            return
+        if self.mode == "thread":
+            self._bg.put(msg)
             return
         while True:
             try:
@@ -262,6 +265,9 @@ class DenseWorker:
     def _poll(self) -> None:
         if self.mode == "inline":
             return
+        if self.mode == "thread" and self._bg.error is not None and self._error is None:
+            e = self._bg.error
+            self._error = "".join(traceback.format_exception(type(e), e, e.__traceback__))
         while True:
             try:
                 r = self._outbox.get_nowait()
@@ -277,6 +283,17 @@ class DenseWorker:
         msg = ("finish", None if out_dir is None else str(out_dir))
         if self.mode == "inline":
             reply = self._server.handle(msg, idle=True)
+        elif self.mode == "thread":
+            self._put(msg)
+            self._bg.join(timeout=1e9 if timeout is None else timeout)
+            self._done = True
+            try:
+                reply = self._outbox.get_nowait()
+            except queue.Empty:
+                self._poll()
+                if self._error is not None:
+                    raise RuntimeError(f"dense worker failed: {_last_line(self._error)}") from None
+                raise TimeoutError("dense worker did not finish in time") from None
         else:
             self._put(msg)
             t_end = None if timeout is None else time.monotonic() + timeout
@@ -311,6 +328,9 @@ class DenseWorker:
             self._done = True
             return
         self._done = True
+        if self.mode == "thread":
+            self._bg.abort(timeout=5)
+            return
         try:
             self._inbox.put(("stop",), timeout=1.0)
         except queue.Full:

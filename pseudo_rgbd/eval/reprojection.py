@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..camera.camera import Camera
 from ..errors import TrajectoryError
 from ..io.frame import Sequence, to_gray
 from ..io.trajectory import Trajectory
@@ -113,6 +114,7 @@ def reprojection_errors(pairs: list[PairMatches], fx: float, fy: float, cx: floa
                         poses: dict[int, np.ndarray]) -> np.ndarray:
     """Reprojection errors (px) of the matches with depth of the pairs whose two frames have a pose (T_wc, metres)
     in ``poses``, with the pinhole intrinsics of the (undistorted) images."""
+    cam = Camera(fx, fy, cx, cy, 0, 0)  # projection only: the size is not used
     errs = []
     for p in pairs:
         ok = np.isfinite(p.depth_i)
@@ -120,13 +122,10 @@ def reprojection_errors(pairs: list[PairMatches], fx: float, fy: float, cx: floa
             continue
         T = np.linalg.inv(poses[p.j]) @ poses[p.i]
         z, uv_i, uv_j = p.depth_i[ok], p.uv_i[ok], p.uv_j[ok]
-        X = np.stack([(uv_i[:, 0] - cx) / fx * z, (uv_i[:, 1] - cy) / fy * z, z], axis=1)
-        Y = X @ T[:3, :3].T + T[:3, 3]
+        Y = cam.unproject(uv_i, z) @ T[:3, :3].T + T[:3, 3]
         front = Y[:, 2] > 1e-6
-        Y = Y[front]
-        u = fx * Y[:, 0] / Y[:, 2] + cx
-        v = fy * Y[:, 1] / Y[:, 2] + cy
-        errs.append(np.hypot(u - uv_j[front, 0], v - uv_j[front, 1]))
+        uv, _ = cam.project(Y[front], 1e-6, front=True)  # z > 1e-6: divides by z
+        errs.append(np.hypot(uv[:, 0] - uv_j[front, 0], uv[:, 1] - uv_j[front, 1]))
     return np.concatenate(errs) if errs else np.zeros(0)
 
 
@@ -136,7 +135,7 @@ def epipolar_errors(pairs: list[PairMatches], fx: float, fy: float, cx: float, c
     ``poses`` to the epipolar geometry F = K^-T [t]x R K^-1 of the relative pose T_cj_ci, with the pinhole
     intrinsics of the (undistorted) images. Pairs without translation (no epipolar geometry; below 1e-9 of the
     poses' distance from the origin) are left out; pairs with little parallax constrain the rotation only."""
-    K_inv = np.linalg.inv(np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]))
+    K_inv = np.linalg.inv(Camera(fx, fy, cx, cy, 0, 0).K)
     errs = []
     for p in pairs:
         if p.i not in poses or p.j not in poses or len(p.uv_i) == 0:

@@ -532,8 +532,9 @@ def _depth_items(store: FrameStore | None, snippets) -> list:
     return out
 
 
-def build_data(cfg: TrainConfig, rank: int = 0) -> TrainData:
-    """Build the training/validation sets described by ``cfg.data`` (decodes and caches the frames)."""
+def build_data(cfg: TrainConfig, rank: int = 0, generate=None) -> TrainData:
+    """Build the training/validation sets described by ``cfg.data`` (decodes and caches the frames). ``generate``:
+    the scene generator of synthetic sources (``pseudo_rgbd.synth.generate``; `pseudo-rgbd train` passes it)."""
     d = cfg.data
     if d.width % 32 or d.height % 32:
         raise ConfigError(f"data.width/height = {d.width}x{d.height}: expected multiples of 32")
@@ -555,9 +556,9 @@ def build_data(cfg: TrainConfig, rank: int = 0) -> TrainData:
     if d.kind == "mix":
         for i, src in enumerate(d.sources):
             sub = dataclasses.replace(cfg, data=mix_source(d, src, i))
-            _build_source(sub, add, depth_items, teacher_for)
+            _build_source(sub, add, depth_items, teacher_for, generate)
     else:
-        _build_source(cfg, add, depth_items, teacher_for)
+        _build_source(cfg, add, depth_items, teacher_for, generate)
     if not snippets:
         raise ConfigError(
             f"data: no training snippets (kind={d.kind}, path={d.path!r}, frames={d.frames!r}, skip={d.skip}, "
@@ -571,7 +572,7 @@ def build_data(cfg: TrainConfig, rank: int = 0) -> TrainData:
     return TrainData(train, val, depth_items, stores[0].camera, desc)
 
 
-def _build_source(cfg: TrainConfig, add, depth_items: list, teacher_for) -> None:
+def _build_source(cfg: TrainConfig, add, depth_items: list, teacher_for, generate=None) -> None:
     """Add the training / validation sets of one source (cfg.data.kind: sequence | sc_depth_pl | rectified |
     synthetic; a mix holds only the first, second and last) through ``add``."""
     d = cfg.data
@@ -590,10 +591,9 @@ def _build_source(cfg: TrainConfig, add, depth_items: list, teacher_for) -> None
     elif d.kind == "rectified":
         _build_rectified(cfg, add)
     elif d.kind == "synthetic":
-        try:
-            from ..synth import generate
-        except ImportError as e:
-            raise ConfigError(f"data.kind=synthetic needs pseudo_rgbd.synth.generate ({e})") from None
+        if generate is None:
+            raise ConfigError("data.kind=synthetic: needs the scene generator (build_data(..., "
+                              "generate=pseudo_rgbd.synth.generate); `pseudo-rgbd train` passes it)")
         for j, s in enumerate(list(d.synth_seeds) + [d.synth_val_seed]):
             focal = d.synth_focal[j % len(d.synth_focal)] if d.synth_focal else None  # the val seed takes its turn too
             seq = _synth_sequence(generate, d, int(s), focal)

@@ -14,7 +14,6 @@ target-camera points into the reference camera, as output by PoseNet(tgt, ref).
 from __future__ import annotations
 
 import torch
-import torch.nn as nn
 import torch.nn.functional as F
 
 MIN_Z = 1e-3  # points closer than this (or behind) the projecting camera are invalid (model units)
@@ -110,39 +109,6 @@ def pixel_grid(h: int, w: int, dtype=torch.float32, device=None) -> torch.Tensor
             _GRID_CACHE.clear()
         _GRID_CACHE[key] = g
     return g
-
-
-class BackprojectDepth(nn.Module):
-    """Depth (B,1,H,W) + K^-1 (B,3,3) -> camera points (B,3,H*W) (X = z K^-1 [u v 1]^T)."""
-
-    def __init__(self, height: int, width: int):
-        super().__init__()
-        self.height, self.width = height, width
-        self.register_buffer("pix", pixel_grid(height, width), persistent=False)
-
-    def forward(self, depth: torch.Tensor, inv_K: torch.Tensor) -> torch.Tensor:
-        B = depth.shape[0]
-        rays = _as_K(inv_K, B) @ self.pix.to(depth.dtype)
-        return rays * depth.reshape(B, 1, -1)
-
-
-class Project3D(nn.Module):
-    """Camera points (B,3,N) of the target, K, T_ref<-tgt -> (pixel coords (B,H,W,2) in pixels, z (B,1,H,W))."""
-
-    def __init__(self, height: int, width: int):
-        super().__init__()
-        self.height, self.width = height, width
-
-    def forward(self, points: torch.Tensor, K: torch.Tensor, T: torch.Tensor):
-        B = points.shape[0]
-        T = as_pose_mat(T)
-        P = _as_K(K, B) @ T[:, :3, :]  # (B,3,4)
-        cam = P[:, :, :3] @ points + P[:, :, 3:]
-        z = cam[:, 2:3]
-        zc = z.clamp(min=MIN_Z)
-        uv = cam[:, :2] / zc
-        uv = uv.view(B, 2, self.height, self.width).permute(0, 2, 3, 1)
-        return uv, z.view(B, 1, self.height, self.width)
 
 
 def backproject(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:

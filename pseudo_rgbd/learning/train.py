@@ -314,8 +314,9 @@ class Trainer:
 
     def __init__(self, cfg: TrainConfig, resume="auto", device: str | None = None, data: TrainData | None = None,
                  dist_info: DistInfo | None = None, init: str | None = None, show_progress: bool = True,
-                 deadline: float | None = None):
+                 deadline: float | None = None, generate=None):
         self.cfg = cfg
+        self.generate = generate  # scene generator of synthetic data sources (build_data)
         self.deadline = deadline  # time.monotonic() at which training stops like at max_minutes (None = none)
         self.out = Path(cfg.train.out_dir)
         self.resume = resume
@@ -555,7 +556,7 @@ class Trainer:
         main = dist_info.is_main
         if main:
             self.out.mkdir(parents=True, exist_ok=True)
-        data = self._data or build_data(cfg, dist_info.rank)
+        data = self._data or build_data(cfg, dist_info.rank, self.generate)
         if main and self.show_progress:
             print(f"[train] {data.description}; device {dev}, world size {dist_info.world_size}", flush=True)
 
@@ -726,10 +727,12 @@ class Trainer:
 
 
 def train(cfg: TrainConfig, resume="auto", device: str | None = None, init: str | None = None,
-          show_progress: bool = True, deadline: float | None = None) -> TrainResult:
+          show_progress: bool = True, deadline: float | None = None, generate=None) -> TrainResult:
     """Run a training configuration (single process, or one rank under torchrun); deadline: a time.monotonic()
-    value at which training stops as at max_minutes (adapt's budget for loading + training)."""
-    t = Trainer(cfg, resume=resume, device=device, init=init, show_progress=show_progress, deadline=deadline)
+    value at which training stops as at max_minutes (adapt's budget for loading + training); generate: the scene
+    generator of synthetic sources (pseudo_rgbd.synth.generate)."""
+    t = Trainer(cfg, resume=resume, device=device, init=init, show_progress=show_progress, deadline=deadline,
+                generate=generate)
     try:
         return t.run()
     finally:

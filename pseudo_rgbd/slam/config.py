@@ -1,14 +1,13 @@
-"""SLAM settings: one flat dataclass, loaded from configs/slam/*.yaml (every key documented there)."""
+"""SLAM settings: one flat dataclass, the ``slam`` section of a preset (configs/presets/*.yaml,
+pseudo_rgbd/settings.py; every key in docs/CONFIG.md)."""
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from pathlib import Path
 
 from ..errors import ConfigError
-from ..flat_config import fill_flat_dataclass, read_yaml_mapping
-from ..paths import CONFIGS_DIR
+from ..flat_config import fill_flat_dataclass
 
 
 @dataclass
@@ -48,6 +47,8 @@ class SlamConfig:
     pose_opt_rounds: int = 4  # rounds of (optimise, classify outliers)
     pose_opt_iters: int = 10  # Gauss-Newton iterations per round
     min_matches_last: int = 20  # fewer matches from the last frame: widen the window x2 and retry
+    last_min_optimize: int = 3  # the pose is optimised on the last frame's matches when at least this many
+    last_min_inliers: int = 10  # ... and kept when at least this many of them are inliers (ORB-SLAM2: 10)
     min_inliers: int = 30  # tracking-quality test: fewer inliers after the local map = lost
     view_cos_min: float = 0.5  # map point seen at most 60 deg off its mean viewing direction
     reloc_depth_rescale: bool = True  # network depth: a relocalised frame's depth is scaled to the map (median ratio at its inliers), and later frames by the same gain (off for sensor depth)
@@ -56,12 +57,18 @@ class SlamConfig:
     refine_frames: bool = True  # network depth: at the end, each frame is re-optimised (2D) against the final positions of the points it matched (off for sensor depth)
     jump_factor: float = 3.0  # a frame's step above this x its neighbourhood's median step is listed as a jump
     jump_window: int = 15  # ... the neighbourhood: this many frames on each side
-    depth_agree_tol: float = 0.15  # an observation's depth off its map point by more than this (and 3 spreads) is 2D only
+    depth_agree_tol: float = 0.15  # an observation's depth off its map point by more than this (and depth_outlier_spreads) is 2D only
+    depth_outlier_spreads: float = 3.0  # ... and by more than this many of the frame's measured depth spreads
     depth_noise_min: float = 0.01  # floor of the measured depth spread (log) that weights the uR rows
     local_kf_neighbors: int = 10  # covisible neighbours added per local keyframe
     max_local_keyframes: int = 40  # keyframes forming the local map of tracking
     # --- keyframes
     kf_ref_ratio: float = 0.9  # new keyframe when tracked points < ratio x points of the reference keyframe
+    kf_ref_ratio_init: float = 0.4  # ... the same ratio while the map has fewer than 2 keyframes (ORB-SLAM2: 0.4)
+    kf_lost_ratio: float = 0.25  # ... a keyframe at once (any gap) when tracked < this x the reference's (ORB-SLAM2: 0.25)
+    kf_min_inliers: int = 15  # no keyframe from a frame with this many inliers or fewer (ORB-SLAM2: 15)
+    kf_max_queue: int = 3  # local mapping busy: a keyframe only while fewer than this many wait for it (ORB-SLAM2: 3)
+    covis_min_shared: int = 15  # keyframes sharing at least this many points are covisible (else the best one; ORB-SLAM2: 15)
     kf_weak_ratio: float = 0.0  # ... or when tracked < this x all the reference keyframe's points (0 = off, ORB-SLAM2)
     kf_close_tracked: int = 100  # ... or when fewer than this many close points are tracked
     kf_close_untracked: int = 70  # ... and more than this many close points are not
@@ -84,11 +91,15 @@ class SlamConfig:
     triangulate_neighbors: int = 10  # covisible keyframes a new keyframe triangulates new points with (0 = off)
     triangulate_baseline_ratio: float = 0.01  # ... skipping those nearer than this x their median scene depth
     triangulate_min_parallax_deg: float = 1.0  # angle between the two rays of a triangulated point at least
+    triangulate_scale_ratio: float = 1.5  # its distance ratio in the two views within this x scale_factor of their level ratio (ORB-SLAM2: 1.5)
+    chi2_epipolar: float = 3.84  # chi^2 (1 dof, 95%) gate of a two-view match's distance to its epipolar line
     fuse_neighbors: int = 10  # covisible keyframes whose points are fused with a new keyframe's (0 = off)
     fuse_radius: float = 3.0  # window factor (px x scale^level) of the fusion search (ORB-SLAM2 th=3)
     cull_found_ratio: float = 0.25  # map point culled when found/visible < this
-    cull_min_obs: int = 3  # ... or observed by fewer keyframes than this (2 KFs after its creation)
-    cull_kf_redundant: float = 0.9  # keyframe culled when this share of its points is seen by >= 3 other keyframes
+    cull_min_obs: int = 3  # ... or observed by fewer keyframes than this (cull_test_kfs - 1 keyframes after its creation)
+    cull_test_kfs: int = 3  # a new map point is tested this many keyframes after its creation, then kept (ORB-SLAM2: 3)
+    cull_kf_redundant: float = 0.9  # keyframe culled when this share of its points is seen by >= cull_kf_observers other keyframes
+    cull_kf_observers: int = 3  # ... at the same or a finer scale (ORB-SLAM2: 3)
     cull_kf: bool = True  # enable keyframe culling
 
     @staticmethod
@@ -100,10 +111,6 @@ class SlamConfig:
             if not ok(getattr(cfg, key)):
                 raise ConfigError(f"{source}: key '{key}' = {getattr(cfg, key)!r}: expected {expected}")
         return cfg
-
-    @staticmethod
-    def from_yaml(path: str | Path) -> "SlamConfig":
-        return SlamConfig.from_dict(read_yaml_mapping(path, "SLAM config"), str(path))
 
     def replace(self, **kw) -> "SlamConfig":
         return dataclasses.replace(self, **kw)
@@ -121,11 +128,6 @@ DETERMINISTIC_IDLE_FRAMES = 12
 def deterministic(cfg: "SlamConfig") -> "SlamConfig":
     """The config of run --deterministic: local mapping inline, busy by frame count."""
     return cfg.replace(local_mapping_thread=False, kf_idle_frames=cfg.kf_idle_frames or DETERMINISTIC_IDLE_FRAMES)
-
-
-def default_config_path(name: str) -> Path:
-    """configs/slam/NAME.yaml."""
-    return CONFIGS_DIR / "slam" / f"{name}.yaml"
 
 
 def _at_least(lo):
@@ -175,4 +177,11 @@ _VALID = {
     "triangulate_min_parallax_deg": (_within(0, 90), "an angle in [0, 90] degrees"),
     "fuse_neighbors": (_at_least(0), "a count >= 0"), "fuse_radius": (_above(0), "a positive factor"),
     "cull_found_ratio": (_within(0, 1), "a ratio in [0, 1]"), "cull_kf_redundant": (_within(0, 1), "a ratio in [0, 1]"),
+    "last_min_optimize": (_at_least(3), "at least 3 matches"), "last_min_inliers": (_at_least(0), "a count >= 0"),
+    "depth_outlier_spreads": (_above(0), "a positive number of spreads"),
+    "kf_ref_ratio_init": (_within(0, 1), "a ratio in [0, 1]"), "kf_lost_ratio": (_within(0, 1), "a ratio in [0, 1]"),
+    "kf_min_inliers": (_at_least(0), "a count >= 0"), "kf_max_queue": (_at_least(1), "at least 1 keyframe"),
+    "covis_min_shared": (_at_least(1), "at least 1 shared point"),
+    "triangulate_scale_ratio": (_at_least(1), "a factor >= 1"), "chi2_epipolar": (_above(0), "a positive chi^2 threshold"),
+    "cull_test_kfs": (_at_least(1), "at least 1 keyframe"), "cull_kf_observers": (_at_least(1), "at least 1 keyframe"),
 }

@@ -107,7 +107,7 @@ class Frame:
 
     def unproject(self, idx: np.ndarray) -> np.ndarray:
         """World points (M,3) of keypoints idx with depth, using T_wc."""
-        Xc = self.camera.backproject(self.uv[idx], self.depth_kp[idx])
+        Xc = self.camera.unproject(self.uv[idx], self.depth_kp[idx])
         return Xc @ self.T_wc[:3, :3].T + self.T_wc[:3, 3]
 
     def colors(self, idx: np.ndarray) -> np.ndarray | None:

@@ -14,6 +14,8 @@ import time
 
 import numpy as np
 
+from ..background import BackgroundWorker
+from ..camera.camera import StereoCamera
 from ..features import hamming, unique_best
 from ..geometry.transforms import inv_T, make_T, umeyama
 from ..geometry.triangulation import epipolar_distances, fundamental, triangulate
@@ -23,20 +25,20 @@ from .keyframe import KeyFrame
 from .loop.pose_graph import correct_points
 from .map import Map
 from .matcher import KeypointGrid, MatchQuery, search_by_projection
-from .optimizer import BAProblem, BAResult, Intrinsics, local_bundle_adjustment
-from .worker import QueueWorker
+from .optimizer import BAProblem, BAResult, local_bundle_adjustment
 
 
 class LocalMapping:
     """Keyframe queue + worker. Use insert(kf); idle / queue_len for the keyframe decision; finish()."""
 
-    def __init__(self, cfg: SlamConfig, slam_map: Map, K: Intrinsics, threaded: bool | None = None):
+    def __init__(self, cfg: SlamConfig, slam_map: Map, K: StereoCamera, threaded: bool | None = None,
+                 ba_process=None):
         self.cfg = cfg
         self.map = slam_map
         self.K = K
         self.threaded = cfg.local_mapping_thread if threaded is None else threaded
         self.inv_sigma2 = 1.0 / (cfg.scale_factor ** (2 * np.arange(cfg.n_levels)))
-        self._pool = None
+        self.ba_process = ba_process  # the BA worker process (System owns it and sets None once closed), or None: solved here
         self._recent: list[int] = []  # recently created map points under test
         self.ba_time_s = 0.0
         self.global_ba_s = 0.0
@@ -46,12 +48,8 @@ class LocalMapping:
         self.n_pt_culled = 0
         self.n_triangulated = 0
         self.closer = None  # loop closer (LoopCloser): gets processed keyframes, is told about culled ones
-        if cfg.local_mapping and cfg.ba_process:
-            from .ba_worker import BAWorker
-
-            self._pool = BAWorker()
         # queued keyframes are processed together, with one BA
-        self._worker = QueueWorker("local-mapping", self._process_batch, self.threaded and cfg.local_mapping,
+        self._worker = BackgroundWorker("local-mapping", self._process_batch, self.threaded and cfg.local_mapping,
                                    batch=True)
 
     # ---------------------------------------------------------------------------------- interface
@@ -76,19 +74,12 @@ class LocalMapping:
         self._worker.put(kf)
 
     def finish(self, timeout: float = 120.0) -> None:
-        """Process what is queued, then stop the thread (the BA process stays for the loop closer's global BA:
-        close() ends it)."""
-        self._worker.stop(drain=True, timeout=timeout)
+        """Process what is queued, then stop the thread (the BA process stays for the global BA)."""
+        self._worker.join(timeout)
 
     def abort(self) -> None:
         """Stop after the keyframes being processed (Ctrl-C): the queue is dropped."""
-        self._worker.stop(drain=False, timeout=30)
-
-    def close(self) -> None:
-        """End the BA process (after finish/abort, once the loop closer is stopped too)."""
-        if self._pool is not None:
-            self._pool.close()
-            self._pool = None
+        self._worker.abort()
 
     # ---------------------------------------------------------------------------------- worker
 
@@ -146,11 +137,11 @@ class LocalMapping:
             return
         age = kf.id - pts.first_kf[r]
         nobs = np.array([len(pts.obs[p]) for p in r.tolist()])
-        bad = (pts.found_ratio(r) < cfg.cull_found_ratio) | ((age >= 2) & (nobs < cfg.cull_min_obs))
+        bad = (pts.found_ratio(r) < cfg.cull_found_ratio) | ((age >= cfg.cull_test_kfs - 1) & (nobs < cfg.cull_min_obs))
         for p in r[bad].tolist():
             self.map.cull_point(p)
         self.n_pt_culled += int(bad.sum())
-        keep = ~bad & (age < 3)
+        keep = ~bad & (age < cfg.cull_test_kfs)
         self._recent = r[keep].tolist()
 
     def _create_new_points(self, kf: KeyFrame) -> int:
@@ -202,11 +193,11 @@ class LocalMapping:
     def _epipolar_matches(self, kf1: KeyFrame, kf2: KeyFrame, f1: np.ndarray, f2: np.ndarray, K: np.ndarray
                           ) -> tuple[np.ndarray, np.ndarray]:
         """ORB-SLAM2 SearchForTriangulation without BoW: for each free keypoint f1 of kf1, the closest
-        descriptor (<= match_th_low) among the free keypoints f2 of kf2 within the chi^2 (1 dof, 95 %) band of
+        descriptor (<= match_th_low) among the free keypoints f2 of kf2 within the chi2_epipolar band of
         its epipolar line and away from the epipole; one match per keypoint of kf2. Returns (i1, i2)."""
         cfg = self.cfg
         E = epipolar_distances(fundamental(kf1.T_wc, kf2.T_wc, K), kf1.uv[f1], kf2.uv[f2])
-        ok = E * E < 3.84 / self.inv_sigma2[kf2.octave[f2]][None, :]
+        ok = E * E < cfg.chi2_epipolar / self.inv_sigma2[kf2.octave[f2]][None, :]
         # keypoints near the epipole (the projection of kf1's centre) would be triangulated along their own ray
         c1 = kf2.T_cw[:3, :3] @ kf1.center + kf2.T_cw[:3, 3]
         if c1[2] > 1e-9:
@@ -241,12 +232,11 @@ class LocalMapping:
         for kf_, idx in ((kf1, i1), (kf2, i2)):
             T = kf_.T_cw
             Xc = X @ T[:3, :3].T + T[:3, 3]
-            z = Xc[:, 2]
-            zs = np.where(z > 1e-12, z, 1e-12)
-            du = self.K.fx * Xc[:, 0] / zs + self.K.cx - kf_.uv[idx, 0]
-            dv = self.K.fy * Xc[:, 1] / zs + self.K.cy - kf_.uv[idx, 1]
+            uv, z = self.K.project(Xc, 1e-12, front=True)
+            du = uv[:, 0] - kf_.uv[idx, 0]
+            dv = uv[:, 1] - kf_.uv[idx, 1]
             ok &= (z > 0) & ((du * du + dv * dv) * self.inv_sigma2[kf_.octave[idx]] < cfg.chi2_mono)
-        ratio_factor = 1.5 * cfg.scale_factor
+        ratio_factor = cfg.triangulate_scale_ratio * cfg.scale_factor
         ratio_dist = d1 / np.maximum(d2, 1e-300)
         ratio_oct = cfg.scale_factor ** (kf1.octave[i1] - kf2.octave[i2]).astype(np.float64)
         ok &= (ratio_dist * ratio_factor >= ratio_oct) & (ratio_dist <= ratio_oct * ratio_factor)
@@ -278,10 +268,8 @@ class LocalMapping:
         T_cw = kf.T_cw
         P = pts.pos[ids]
         Xc = P @ T_cw[:3, :3].T + T_cw[:3, 3]
-        z = Xc[:, 2]
-        zs = np.where(z > 1e-9, z, 1e-9)
-        u = self.K.fx * Xc[:, 0] / zs + self.K.cx
-        v = self.K.fy * Xc[:, 1] / zs + self.K.cy
+        uv, ur, z = self.K.project_stereo(Xc, 1e-9, front=True)
+        u, v = uv[:, 0], uv[:, 1]
         w, h = kf.camera.width, kf.camera.height
         PO = P - kf.center
         dist = np.linalg.norm(PO, axis=1)
@@ -290,10 +278,10 @@ class LocalMapping:
         ok &= (PO * pts.normal[ids]).sum(1) >= cfg.view_cos_min * dist
         if not ok.any():
             return 0
-        ids, u, v, zs, dist = ids[ok], u[ok], v[ok], zs[ok], dist[ok]
+        ids, uv, ur, dist = ids[ok], uv[ok], ur[ok], dist[ok]
         lvl = pts.predict_level(ids, dist, cfg.scale_factor, cfg.n_levels)
         scales = cfg.scale_factor ** lvl.astype(np.float64)
-        q = MatchQuery(np.stack([u, v], 1), u - self.K.bf / zs, pts.desc[ids], cfg.fuse_radius * scales,
+        q = MatchQuery(uv, ur, pts.desc[ids], cfg.fuse_radius * scales,
                        lvl - 1, lvl + 1)
         if getattr(kf, "_grid", None) is None:
             kf._grid = KeypointGrid(kf.uv)
@@ -431,7 +419,7 @@ class LocalMapping:
         (_propagate_correction, as ORB-SLAM2 RunGlobalBundleAdjustment); left behind, they are a jump
         in the trajectory where tracking switches to them."""
         prob, order, pt_ids, obs_keys = snap
-        pool = self._pool
+        pool = self.ba_process
         if pool is not None:
             res: BAResult = pool.solve(prob)
         else:
@@ -499,7 +487,8 @@ class LocalMapping:
 
     def _cull_keyframes(self, kf: KeyFrame) -> None:
         """ORB-SLAM2 KeyFrameCulling: a covisible keyframe whose close points are >= cull_kf_redundant
-        seen by >= 3 other keyframes at the same or finer scale is redundant."""
+        seen by >= cull_kf_observers other keyframes at the same or finer scale is redundant."""
+        th_obs = self.cfg.cull_kf_observers
         m = self.map
         pts = m.points
         protected = self.closer.protected_keyframes() if self.closer is not None else set()
@@ -517,16 +506,16 @@ class LocalMapping:
                     continue
                 n_all += 1
                 o = pts.obs[p]
-                if len(o) <= 3:
+                if len(o) <= th_obs:
                     continue
                 lvl = other.octave[i]
                 n = 0
                 for kk, ii in o.items():
                     if kk != k and m.keyframes[kk].octave[ii] <= lvl + 1:
                         n += 1
-                        if n >= 3:
+                        if n >= th_obs:
                             break
-                if n >= 3:
+                if n >= th_obs:
                     n_red += 1
             if n_all and n_red > self.cfg.cull_kf_redundant * n_all:
                 m.cull_keyframe(other)

@@ -8,16 +8,17 @@ import threading
 import numpy as np
 
 from ..geometry.transforms import inv_T
+from .config import SlamConfig
 from .keyframe import KeyFrame
 from .map_point import MapPoints
 
-COVIS_MIN_SHARED = 15  # ORB-SLAM2: keyframes sharing >= 15 points are covisible (else the best one)
 
 
 class Map:
     """Keyframes (id -> KeyFrame, culled ones kept with ``bad``) and map points. Take ``lock`` to read or write."""
 
-    def __init__(self):
+    def __init__(self, covis_min_shared: int = SlamConfig.covis_min_shared):
+        self.covis_min_shared = covis_min_shared  # keyframes sharing this many points are covisible
         self.lock = threading.RLock()
         # Held for a step that must see one consistent map: tracking one frame, and every bulk move of
         # poses and points (BA write-back, loop correction), so a frame is never tracked half before and
@@ -90,7 +91,7 @@ class Map:
         counts = {k: c for k, c in counts.items() if not self.keyframes[k].bad}
         if not counts:
             return
-        strong = {k: c for k, c in counts.items() if c >= COVIS_MIN_SHARED}
+        strong = {k: c for k, c in counts.items() if c >= self.covis_min_shared}
         if not strong:
             k = max(counts, key=counts.get)
             strong = {k: counts[k]}

@@ -6,8 +6,10 @@ measurement (u, v, uR = u - bf/d); its third row is an inverse-depth (disparity)
 bf, so bf sets how strongly the (predicted) depth is trusted against the 2D reprojection: a
 1/d error of e costs bf*e pixels. Observations without (close) depth are monocular (u, v).
 Information of a level-l keypoint: 1/sigma^2 with sigma^2 = scale_factor^(2l).
-GTSAM: GenericStereoFactor3D + Cal3_S2Stereo (baseline b = bf/fx) and GenericProjectionFactorCal3_S2,
-Huber-robustified; poses are gtsam.Pose3 camera-to-world (GTSAM's convention), points world.
+The camera is a camera.StereoCamera (pinhole of the undistorted tracking image + the SLAM's bf).
+GTSAM: GenericStereoFactor3D + Cal3_S2Stereo (baseline b = bf/fx) and GenericProjectionFactorCal3_S2
+(gtsam_calibrations), Huber-robustified; poses are gtsam.Pose3 camera-to-world (GTSAM's convention),
+points world.
 """
 
 from __future__ import annotations
@@ -16,18 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..camera.camera import StereoCamera, safe_depth
 from ..geometry.transforms import so3_exp
-
-
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics of the undistorted tracking image and the virtual stereo bf (px * depth unit)."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    bf: float
 
 
 def is_stereo(ur: np.ndarray) -> np.ndarray:
@@ -36,23 +28,15 @@ def is_stereo(ur: np.ndarray) -> np.ndarray:
     return np.isfinite(ur)
 
 
-def project_stereo(K: Intrinsics, Xc: np.ndarray) -> np.ndarray:
-    """(u, v, uR) (N,3) of camera points (N,3)."""
-    iz = 1.0 / Xc[:, 2]
-    u = K.fx * Xc[:, 0] * iz + K.cx
-    v = K.fy * Xc[:, 1] * iz + K.cy
-    return np.stack([u, v, u - K.bf * iz], 1)
-
-
-def residuals(K: Intrinsics, R_cw: np.ndarray, t_cw: np.ndarray, Xw: np.ndarray, uv: np.ndarray,
+def residuals(K: StereoCamera, R_cw: np.ndarray, t_cw: np.ndarray, Xw: np.ndarray, uv: np.ndarray,
               ur: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Residuals obs - proj (N,3) (third row 0 for monocular), camera points (N,3), stereo mask (N,)."""
     Xc = Xw @ R_cw.T + t_cw
-    p = project_stereo(K, Xc)
+    p_uv, p_ur, _ = K.project_stereo(Xc)
     st = is_stereo(ur)
-    e = np.empty_like(p)
-    e[:, :2] = uv - p[:, :2]
-    e[:, 2] = np.where(st, ur - p[:, 2], 0.0)
+    e = np.empty((len(Xc), 3))
+    e[:, :2] = uv - p_uv
+    e[:, 2] = np.where(st, ur - p_ur, 0.0)
     return e, Xc, st
 
 
@@ -63,7 +47,113 @@ class PoseResult:
     n_inliers: int
 
 
-def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarray, ur: np.ndarray,
+class _PoseGN:
+    """The fixed part of one motion-only BA: observations (3, n) rows u, v, uR, their weights and chi^2
+    thresholds, and the Jacobian / residual buffers every Gauss-Newton iteration fills in place."""
+
+    def __init__(self, K: StereoCamera, Xw: np.ndarray, uv: np.ndarray, ur: np.ndarray, inv_sigma2: np.ndarray,
+                 chi2_mono: float, chi2_stereo: float, ur_sigma: np.ndarray | None):
+        n = len(Xw)
+        self.K, self.inv_sigma2 = K, inv_sigma2
+        st = is_stereo(ur)
+        self.stf = st.astype(np.float64)
+        self.scale_ur = ur_sigma is not None
+        # uR row scale
+        self.rw = self.stf if ur_sigma is None else self.stf / np.maximum(np.asarray(ur_sigma, np.float64), 1e-9)
+        self.th = np.where(st, chi2_stereo, chi2_mono)
+        self.delta = np.sqrt(self.th)
+        self.obs = np.stack([uv[:, 0], uv[:, 1], np.where(st, ur, 0.0)])  # (3, n) rows u, v, uR
+        self.Xw = np.ascontiguousarray(Xw, dtype=np.float64)
+        self.J = np.zeros((3, n, 6))  # d(u, v, uR)/d(dt, dw), filled in place (no per-iteration allocations)
+        self.J2 = self.J.reshape(-1, 6)  # the same memory as (3n, 6) rows
+        self.Jw = np.empty((3, n, 6))  # J weighted by the rows' information
+        self.Jw2 = self.Jw.reshape(-1, 6)
+        self.e = np.empty((3, n))
+
+    def project(self, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Camera points (3, n), inverse depth (n,); writes the residuals obs - proj into e."""
+        Xc = R @ self.Xw.T + t[:, None]
+        iz = 1.0 / safe_depth(Xc[2], 1e-9)
+        u, v = self.K.pixels(Xc[0], Xc[1], iz)
+        obs, e = self.obs, self.e
+        np.subtract(obs[0], u, out=e[0])
+        np.subtract(obs[1], v, out=e[1])
+        np.multiply(obs[2] - (u - self.K.bf * iz), self.rw, out=e[2])
+        return Xc, iz
+
+    def chi2(self) -> np.ndarray:
+        """chi^2 (n,) of the residuals in e."""
+        return np.einsum("ij,ij->j", self.e, self.e) * self.inv_sigma2
+
+    def _fill_jacobian(self, Xc: np.ndarray, iz: np.ndarray) -> None:
+        """J at camera points Xc (3, n), left perturbation Xc' = Exp(dw) Xc + dt."""
+        fx, fy, bf = self.K.fx, self.K.fy, self.K.bf
+        xz, yz = Xc[0] * iz, Xc[1] * iz
+        a, b_ = fx * iz, fy * iz
+        Ju, Jv, Jr = self.J[0], self.J[1], self.J[2]
+        Ju[:, 0] = a
+        Ju[:, 2] = -a * xz
+        Ju[:, 3] = -fx * xz * yz
+        Ju[:, 4] = fx * (1 + xz * xz)
+        Ju[:, 5] = -fx * yz
+        Jv[:, 1] = b_
+        Jv[:, 2] = -b_ * yz
+        Jv[:, 3] = -fy * (1 + yz * yz)
+        Jv[:, 4] = fy * xz * yz
+        Jv[:, 5] = fy * xz
+        # uR = u - bf/z: d(-bf/z)/dXc = (0, 0, bf/z^2)
+        c = bf * iz * iz
+        Jr[:, 0] = Ju[:, 0]  # Ju[:, 1], Jv[:, 0], Jr[:, 1] stay 0 from the allocation
+        Jr[:, 2] = Ju[:, 2] + c
+        Jr[:, 3] = Ju[:, 3] + c * Xc[1]
+        Jr[:, 4] = Ju[:, 4] - c * Xc[0]
+        Jr[:, 5] = Ju[:, 5]
+        if self.scale_ur:
+            Jr *= self.rw[:, None]
+
+    def step(self, Xc: np.ndarray, iz: np.ndarray, ok: np.ndarray, robust: bool) -> np.ndarray | None:
+        """The Gauss-Newton step (dt, dw) (6,) over the observations ok at the projection (Xc, iz) whose
+        residuals are in e (Huber-weighted when robust); None when the normal equations are singular."""
+        w = np.where(ok, self.inv_sigma2, 0.0)
+        if robust:
+            s = np.sqrt(np.maximum(self.chi2(), 1e-18))
+            w = np.where(s > self.delta, w * self.delta / s, w)
+        self._fill_jacobian(Xc, iz)
+        J, Jw = self.J, self.Jw
+        np.multiply(J[0], w[:, None], out=Jw[0])
+        np.multiply(J[1], w[:, None], out=Jw[1])
+        np.multiply(J[2], (w * self.stf)[:, None], out=Jw[2])
+        H = self.Jw2.T @ self.J2
+        g = self.Jw2.T @ self.e.reshape(-1)
+        H[np.diag_indices(6)] += 1e-9 + 1e-6 * np.diag(H)
+        try:
+            return np.linalg.solve(H, g)
+        except np.linalg.LinAlgError:
+            return None
+
+
+def _gauss_newton(gn: _PoseGN, R: np.ndarray, t: np.ndarray, inlier: np.ndarray, robust: bool, iters: int,
+                  at_pose: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
+    """Up to iters Gauss-Newton steps T <- Exp(dt, dw) T on the inliers in front of the camera; at_pose: the
+    projection (with e) at R, t when already made. Returns (R, t)."""
+    for _ in range(iters):
+        Xc, iz = at_pose if at_pose is not None else gn.project(R, t)
+        at_pose = None
+        ok = inlier & (Xc[2] > 1e-6)
+        if np.count_nonzero(ok) < 3:
+            break
+        dx = gn.step(Xc, iz, ok, robust)
+        if dx is None:
+            break
+        dR = so3_exp(dx[3:])
+        R = dR @ R
+        t = dR @ t + dx[:3]
+        if np.abs(dx).max() < 1e-6:
+            break
+    return R, t
+
+
+def optimize_pose(K: StereoCamera, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarray, ur: np.ndarray,
                   inv_sigma2: np.ndarray, chi2_mono: float = 5.991, chi2_stereo: float = 7.815,
                   rounds: int = 4, iters: int = 10, ur_sigma: np.ndarray | None = None) -> PoseResult:
     """Motion-only BA with the points fixed (ORB-SLAM2 Optimizer::PoseOptimization), vectorised.
@@ -79,87 +169,13 @@ def optimize_pose(K: Intrinsics, T_cw0: np.ndarray, Xw: np.ndarray, uv: np.ndarr
     n = len(Xw)
     if n < 3:
         return PoseResult(T_cw0.copy(), np.zeros(n, bool), 0)
-    st = is_stereo(ur)
-    stf = st.astype(np.float64)
-    rw = stf if ur_sigma is None else stf / np.maximum(np.asarray(ur_sigma, np.float64), 1e-9)  # uR row scale
-    th = np.where(st, chi2_stereo, chi2_mono)
-    delta = np.sqrt(th)
-    obs = np.stack([uv[:, 0], uv[:, 1], np.where(st, ur, 0.0)])  # (3, n) rows u, v, uR
-    fx, fy, cx, cy, bf = K.fx, K.fy, K.cx, K.cy, K.bf
+    gn = _PoseGN(K, Xw, uv, ur, inv_sigma2, chi2_mono, chi2_stereo, ur_sigma)
     inlier = np.ones(n, bool)
-    Xw = np.ascontiguousarray(Xw, dtype=np.float64)
-    J = np.zeros((3, n, 6))  # d(u, v, uR)/d(dt, dw), filled in place (no per-iteration allocations)
-    J2 = J.reshape(-1, 6)  # the same memory as (3n, 6) rows
-    Jw = np.empty((3, n, 6))  # J weighted by the rows' information
-    Jw2 = Jw.reshape(-1, 6)
-    e = np.empty((3, n))
-
-    def proj(R, t):
-        """Camera points (3, n), inverse depth (n,); writes the residuals obs - proj into e."""
-        Xc = R @ Xw.T + t[:, None]
-        z = Xc[2]
-        iz = 1.0 / np.where(np.abs(z) > 1e-9, z, 1e-9)
-        u = fx * Xc[0] * iz + cx
-        np.subtract(obs[0], u, out=e[0])
-        np.subtract(obs[1], fy * Xc[1] * iz + cy, out=e[1])
-        np.multiply(obs[2] - (u - bf * iz), rw, out=e[2])
-        return Xc, iz
-
     at_pose = None  # (Xc, iz) with e, at the current R, t (the classification's projection, reused)
     for rnd in range(rounds):
-        robust = rnd < 2
-        for _ in range(iters):
-            Xc, iz = at_pose if at_pose is not None else proj(R, t)
-            at_pose = None
-            ok = inlier & (Xc[2] > 1e-6)
-            if np.count_nonzero(ok) < 3:
-                break
-            w = np.where(ok, inv_sigma2, 0.0)
-            if robust:
-                s = np.sqrt(np.maximum(np.einsum("ij,ij->j", e, e) * inv_sigma2, 1e-18))
-                w = np.where(s > delta, w * delta / s, w)
-            xz, yz = Xc[0] * iz, Xc[1] * iz
-            # left perturbation Xc' = Exp(dw) Xc + dt
-            a, b_ = fx * iz, fy * iz
-            Ju, Jv, Jr = J[0], J[1], J[2]
-            Ju[:, 0] = a
-            Ju[:, 2] = -a * xz
-            Ju[:, 3] = -fx * xz * yz
-            Ju[:, 4] = fx * (1 + xz * xz)
-            Ju[:, 5] = -fx * yz
-            Jv[:, 1] = b_
-            Jv[:, 2] = -b_ * yz
-            Jv[:, 3] = -fy * (1 + yz * yz)
-            Jv[:, 4] = fy * xz * yz
-            Jv[:, 5] = fy * xz
-            # uR = u - bf/z: d(-bf/z)/dXc = (0, 0, bf/z^2)
-            c = bf * iz * iz
-            Jr[:, 0] = Ju[:, 0]  # Ju[:, 1], Jv[:, 0], Jr[:, 1] stay 0 from the allocation
-            Jr[:, 2] = Ju[:, 2] + c
-            Jr[:, 3] = Ju[:, 3] + c * Xc[1]
-            Jr[:, 4] = Ju[:, 4] - c * Xc[0]
-            Jr[:, 5] = Ju[:, 5]
-            if ur_sigma is not None:
-                Jr *= rw[:, None]
-            np.multiply(J[0], w[:, None], out=Jw[0])
-            np.multiply(J[1], w[:, None], out=Jw[1])
-            np.multiply(J[2], (w * stf)[:, None], out=Jw[2])
-            H = Jw2.T @ J2
-            g = Jw2.T @ e.reshape(-1)
-            H[np.diag_indices(6)] += 1e-9 + 1e-6 * np.diag(H)
-            try:
-                dx = np.linalg.solve(H, g)
-            except np.linalg.LinAlgError:
-                break
-            dR = so3_exp(dx[3:])
-            R = dR @ R
-            t = dR @ t + dx[:3]
-            if np.abs(dx).max() < 1e-6:
-                break
-        at_pose = proj(R, t)
-        Xc = at_pose[0]
-        c2 = np.einsum("ij,ij->j", e, e) * inv_sigma2
-        inlier = (c2 <= th) & (Xc[2] > 0)
+        R, t = _gauss_newton(gn, R, t, inlier, rnd < 2, iters, at_pose)
+        at_pose = gn.project(R, t)
+        inlier = (gn.chi2() <= gn.th) & (at_pose[0][2] > 0)
         if np.count_nonzero(inlier) < 10:
             break
     T = np.eye(4)
@@ -177,7 +193,7 @@ class BAProblem:
     observations: obs_kf (O,) row in poses, obs_pt (O,) row in points, obs_uv (O,2), obs_ur (O,)
     (NaN = monocular), obs_inv_sigma2 (O,)."""
 
-    K: Intrinsics
+    K: StereoCamera
     poses: np.ndarray
     fixed: np.ndarray
     points: np.ndarray
@@ -213,23 +229,31 @@ def _mono_noise(gtsam, sigma: float, delta: float):
     return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(delta), base)
 
 
-def stereo_factor(K: Intrinsics, uv, ur: float, level_sigma: float, pose_key: int, point_key: int,
+def gtsam_calibrations(K: StereoCamera):
+    """The camera in GTSAM (its one conversion): (Cal3_S2Stereo with baseline b = bf/fx, Cal3_S2), no skew."""
+    import gtsam
+
+    return (gtsam.Cal3_S2Stereo(K.fx, K.fy, 0.0, K.cx, K.cy, K.bf / K.fx),
+            gtsam.Cal3_S2(K.fx, K.fy, 0.0, K.cx, K.cy))
+
+
+def stereo_factor(K: StereoCamera, uv, ur: float, level_sigma: float, pose_key: int, point_key: int,
                   delta: float | None = None):
     """GenericStereoFactor3D of one RGB-D observation (u, v, uR) (Huber when delta is given)."""
     import gtsam
 
-    cal = gtsam.Cal3_S2Stereo(K.fx, K.fy, 0.0, K.cx, K.cy, K.bf / K.fx)
+    cal = gtsam_calibrations(K)[0]
     noise = (_stereo_noise(gtsam, level_sigma, delta) if delta else gtsam.noiseModel.Isotropic.Sigma(3, level_sigma))
     return gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(float(uv[0]), float(ur), float(uv[1])), noise,
                                        pose_key, point_key, cal)
 
 
-def projection_factor(K: Intrinsics, uv, level_sigma: float, pose_key: int, point_key: int,
+def projection_factor(K: StereoCamera, uv, level_sigma: float, pose_key: int, point_key: int,
                       delta: float | None = None):
     """GenericProjectionFactorCal3_S2 of one monocular observation (u, v)."""
     import gtsam
 
-    cal = gtsam.Cal3_S2(K.fx, K.fy, 0.0, K.cx, K.cy)
+    cal = gtsam_calibrations(K)[1]
     noise = (_mono_noise(gtsam, level_sigma, delta) if delta else gtsam.noiseModel.Isotropic.Sigma(2, level_sigma))
     return gtsam.GenericProjectionFactorCal3_S2(np.asarray(uv, dtype=np.float64).reshape(2), noise, pose_key,
                                                 point_key, cal)
@@ -240,13 +264,10 @@ def _obs_chi2(p: BAProblem, poses: np.ndarray, points: np.ndarray) -> tuple[np.n
     R = T_cw[p.obs_kf, :3, :3]
     t = T_cw[p.obs_kf, :3, 3]
     Xc = np.einsum("nij,nj->ni", R, points[p.obs_pt]) + t
-    z = Xc[:, 2]
-    zs = np.where(np.abs(z) > 1e-9, z, 1e-9)
-    u = p.K.fx * Xc[:, 0] / zs + p.K.cx
-    v = p.K.fy * Xc[:, 1] / zs + p.K.cy
+    uv, ur, z = p.K.project_stereo(Xc, 1e-9)
     st = is_stereo(p.obs_ur)
-    e2 = (p.obs_uv[:, 0] - u) ** 2 + (p.obs_uv[:, 1] - v) ** 2
-    e2 = e2 + np.where(st, (p.obs_ur - (u - p.K.bf / zs)) ** 2, 0.0) / p.depth_sigma**2
+    e2 = (p.obs_uv[:, 0] - uv[:, 0]) ** 2 + (p.obs_uv[:, 1] - uv[:, 1]) ** 2
+    e2 = e2 + np.where(st, (p.obs_ur - ur) ** 2, 0.0) / p.depth_sigma**2
     return e2 * p.obs_inv_sigma2, z
 
 
@@ -261,8 +282,7 @@ def local_bundle_adjustment(p: BAProblem) -> BAResult:
 
     X = lambda k: _XK + k  # noqa: E731  (== gtsam.symbol("x", k))
     L = lambda j: _LK + j  # noqa: E731  (== gtsam.symbol("l", j))
-    cal_s = gtsam.Cal3_S2Stereo(p.K.fx, p.K.fy, 0.0, p.K.cx, p.K.cy, p.K.bf / p.K.fx)
-    cal_m = gtsam.Cal3_S2(p.K.fx, p.K.fy, 0.0, p.K.cx, p.K.cy)
+    cal_s, cal_m = gtsam_calibrations(p.K)
     sig = 1.0 / np.sqrt(p.obs_inv_sigma2)
     d_s, d_m = float(np.sqrt(p.chi2_stereo)), float(np.sqrt(p.chi2_mono))
     levels = np.unique(np.round(sig, 6))

@@ -19,8 +19,9 @@ from ..io.trajectory import TUM_HEADER, Trajectory, tum_line, write_atomic, writ
 from .system import TIMING_KEYS, SlamObserver, SlamResult
 
 RUN_FORMAT = "pseudo-rgbd-run"
-# 1: no format fields, stats.observer_errors; 2: format fields, errors; 3: map, stats.odometry_frames (docs/outputs.md)
-RUN_FORMAT_VERSION = 4
+# 1: no format fields, stats.observer_errors; 2: format fields, errors; 3: map, stats.odometry_frames; 4: stats
+# points_triangulated, frames_refined, refine_s; 5: preset, config {preset, slam, loop, dense, viz} (docs/outputs.md)
+RUN_FORMAT_VERSION = 5
 JOURNAL_NAME = "trajectory.partial.tum"
 
 

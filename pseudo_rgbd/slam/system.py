@@ -3,7 +3,7 @@
 Usage::
 
     sys = System(camera, cfg, depth_source=SensorDepth(), motion=MotionModel(...), observers=[...],
-                 loop_cfg=LoopConfig.from_yaml("configs/loop.yaml"), loop_closing=True)
+                 loop_cfg=LoopConfig(), loop_closing=True)
     result = sys.run(sequence)          # or: for fd in seq: sys.process(fd); result = sys.finish()
 
 Observers (dense TSDF, Rerun, the pose journal) get ``on_frame(frame, T_wc, tracked_kps)`` after every frame,
@@ -31,10 +31,13 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from ..background import BackgroundWorker
 from ..camera import Camera
+from ..camera.camera import StereoCamera
 from ..errors import RunError, error_line
 from ..geometry.transforms import inv_T
 from ..io.frame import FrameData, to_gray
+from .ba_worker import BAWorker
 from .config import SlamConfig
 from .depth_source import DepthSource
 from .frame import Frame, edge_masked_depth
@@ -42,10 +45,10 @@ from .keyframe import KeyFrame
 from .local_mapping import LocalMapping
 from .map import Map
 from .motion_model import MotionModel, rigid
-from .optimizer import Intrinsics, optimize_pose
+from .optimizer import optimize_pose
 from .orb_extractor import OrbExtractor
 from .tracking import Tracker
-from .loop.config import LoopConfig, default_loop_config_path
+from .loop.config import LoopConfig
 
 TIMING_KEYS = ("depth", "pose", "features", "tracking", "local_ba", "loop", "dense")
 
@@ -81,7 +84,7 @@ class FrameRecord:
     keyframe: bool = False  # the frame made its reference keyframe
 
 
-def refine_frame_poses(records: list[FrameRecord], slam_map: Map, K: Intrinsics, cfg: SlamConfig) -> int:
+def refine_frame_poses(records: list[FrameRecord], slam_map: Map, K: StereoCamera, cfg: SlamConfig) -> int:
     """Final poses of the frames against the final map: each tracked frame is re-optimised on the 2D
     reprojections of its map inliers that are still good points (a keyframe's frame: of the keyframe's points
     now), motion-only BA from its current pose; with at least cfg.min_inliers inliers its pose relative to its
@@ -199,16 +202,18 @@ class System:
             self.cfg = cfg
         self.bf = bf * self.sx
         self.th_depth_m = cfg.th_depth * bf / camera.fx  # ThDepth * b: depth units
-        self.K = Intrinsics(self.cam.fx, self.cam.fy, self.cam.cx, self.cam.cy, self.bf)
+        self.K = StereoCamera(self.cam.undistorted(), self.bf)  # keypoints are undistorted into the same K
         self.depth = depth_source
         self.motion = motion or MotionModel("constant_velocity")
         self.observers = list(observers or [])
         self.on_result = None  # f(SlamResult) before the observers' on_finish (the caller writes the trajectory)
         self.extractor = OrbExtractor.from_config(cfg)
         self._feat_pool = ThreadPoolExecutor(1, thread_name_prefix="slam-orb")  # ORB beside depth / pose inference
-        self.map = Map()
-        self.local_mapping = LocalMapping(cfg, self.map, self.K)
-        lc = loop_cfg if loop_cfg is not None else LoopConfig.from_yaml(default_loop_config_path())
+        self.map = Map(cfg.covis_min_shared)
+        # the BA process: local mapping's BAs and the global BA solve there; closed last, in finish
+        self.ba_process = BAWorker() if (cfg.local_mapping and cfg.ba_process) else None
+        self.local_mapping = LocalMapping(cfg, self.map, self.K, ba_process=self.ba_process)
+        lc = loop_cfg if loop_cfg is not None else LoopConfig()
         if not loop_closing and lc.loop_closing:
             lc = dataclasses.replace(lc, loop_closing=False)
         self.loop_cfg = lc
@@ -216,8 +221,12 @@ class System:
                                  threaded=cfg.local_mapping_thread)
         self.relocalizer = Relocalizer(self.closer)
         self.local_mapping.closer = self.closer
+        # the global BA after a loop correction, in its own thread as ORB-SLAM2's (only the newest request runs:
+        # a later loop makes an older one stale); inline with local mapping
+        self.global_ba = BackgroundWorker("global-ba", self._global_ba, threaded=cfg.local_mapping_thread,
+                                          latest_only=True)
         if lc.global_ba and cfg.local_mapping:
-            self.closer.after_correction = self.local_mapping.global_ba
+            self.closer.after_correction = lambda kf, epoch: self.global_ba.put((kf, epoch))
         self._n_loop_events = 0
         self.tracker = Tracker(cfg, self.K, tw, th, self.map, self.local_mapping, self.relocalizer,
                                lc.reloc_max_frames, lc.segment_min_points)
@@ -508,9 +517,13 @@ class System:
         """T_wc of a recorded frame: its reference keyframe's current pose times the relative pose (hold map.lock)."""
         return self.map.frame_pose(rec.ref_kf, rec.T_ref_c)
 
+    def _global_ba(self, requests: list) -> None:
+        kf, epoch = requests[-1]
+        self.local_mapping.global_ba(kf, epoch)
+
     def _worker_errors(self) -> list[tuple[str, BaseException]]:
-        return [(n, w.error) for n, w in (("local mapping", self.local_mapping), ("loop closing", self.closer))
-                if w.error is not None]
+        workers = (("local mapping", self.local_mapping), ("loop closing", self.closer), ("global BA", self.global_ba))
+        return [(n, w.error) for n, w in workers if w.error is not None]
 
     def finish(self, interrupted: bool = False, error: BaseException | None = None) -> SlamResult:
         """Stop local mapping and loop closing, collect the result, call on_result, then the observers'
@@ -521,10 +534,14 @@ class System:
         if interrupted:
             self.local_mapping.abort()
             self.closer.abort()
+            self.global_ba.abort()
         else:
             self.local_mapping.finish()
             self.closer.finish()
-        self.local_mapping.close()  # the BA process, once the loop closer's global BA cannot use it any more
+            self.global_ba.join()
+        if self.ba_process is not None:  # last: nothing can use it any more (a later BA solves in this process)
+            self.ba_process.close()
+            self.ba_process = self.local_mapping.ba_process = None
         self._feat_pool.shutdown(wait=True)
         self._loop_events()
         self.timing["local_ba"] = self.local_mapping.ba_time_s

@@ -11,13 +11,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..camera.camera import StereoCamera
 from ..geometry.transforms import inv_T
 from .config import SlamConfig
 from .frame import Frame
 from .keyframe import KeyFrame
 from .map import Map
 from .matcher import MatchQuery, search_by_projection
-from .optimizer import Intrinsics, optimize_pose
+from .optimizer import optimize_pose
 
 
 @dataclass
@@ -37,7 +38,7 @@ class TrackResult:
 class Tracker:
     """Tracks frames against the map; creates keyframes (and their new points) in this thread."""
 
-    def __init__(self, cfg: SlamConfig, K: Intrinsics, width: int, height: int, slam_map: Map, local_mapping=None,
+    def __init__(self, cfg: SlamConfig, K: StereoCamera, width: int, height: int, slam_map: Map, local_mapping=None,
                  relocalizer=None, reloc_max_frames: int = 10, segment_min_points: int = 0):
         self.cfg = cfg
         self.K = K
@@ -71,13 +72,10 @@ class Tracker:
     # ----------------------------------------------------------------------------------------- helpers
     def _project(self, T_cw: np.ndarray, Xw: np.ndarray):
         Xc = Xw @ T_cw[:3, :3].T + T_cw[:3, 3]
-        z = Xc[:, 2]
-        zs = np.where(z > 1e-9, z, 1e-9)
-        u = self.K.fx * Xc[:, 0] / zs + self.K.cx
-        v = self.K.fy * Xc[:, 1] / zs + self.K.cy
-        ur = u - self.K.bf / zs
+        uv, ur, z = self.K.project_stereo(Xc, 1e-9, front=True)
+        u, v = uv[:, 0], uv[:, 1]
         inside = (z > 1e-9) & (u >= 0) & (u <= self.w - 1) & (v >= 0) & (v <= self.h - 1)
-        return np.stack([u, v], 1), ur, z, inside
+        return uv, ur, z, inside
 
     def _optimize(self, f: Frame, Xw: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Motion-only BA of f over keypoints sel with world points Xw[sel]; returns (T_cw, inlier mask over sel).
@@ -122,7 +120,8 @@ class Tracker:
         # disagreement about agreement (0), not about the median: a depth scale off the map is unreliable too
         spread = max(float(np.hypot(1.4826 * np.median(np.abs(x - med)), med)), cfg.depth_noise_min)
         self.depth_spreads.append(spread)
-        bad = has & (np.abs(np.where(has, lr, 0.0)) > max(3.0 * spread, np.log1p(cfg.depth_agree_tol)))
+        bad = has & (np.abs(np.where(has, lr, 0.0)) > max(cfg.depth_outlier_spreads * spread,
+                                                           np.log1p(cfg.depth_agree_tol)))
         f.depth_ok[sel[bad]] = False
         z = np.where(f.depth_kp > 0, f.depth_kp, 1.0)
         level_sigma = self.scales[f.octave]
@@ -220,12 +219,12 @@ class Tracker:
             f.mp[:] = -1
             Xw_match[:] = np.nan
             n_last = self._match_last_frame(f, Xw_match, 2 * cfg.search_radius_last)
-        if n_last >= 3:
+        if n_last >= cfg.last_min_optimize:
             sel = np.flatnonzero(np.isfinite(Xw_match[:, 0]))
             if cfg.depth_weight:
                 self._check_depth(f, Xw_match, sel)
             T_cw, inl = self._optimize(f, Xw_match, sel)
-            if inl.sum() >= 10:
+            if inl.sum() >= cfg.last_min_inliers:
                 f.T_wc = inv_T(T_cw)
                 out = sel[~inl]
                 f.mp[out] = -1
@@ -458,14 +457,14 @@ class Tracker:
         tracked_close = int((f.close & (f.mp >= 0)).sum())
         untracked_close = int((f.close & (f.mp < 0)).sum())
         need_close = tracked_close < cfg.kf_close_tracked and untracked_close > cfg.kf_close_untracked
-        ratio = cfg.kf_ref_ratio if n_kfs >= 2 else 0.4
+        ratio = cfg.kf_ref_ratio if n_kfs >= 2 else cfg.kf_ref_ratio_init
         c1a = gap >= cfg.kf_max_frames
         c1b = gap >= cfg.kf_min_frames and (idle or gap >= cfg.kf_busy_frames)
-        c1c = n_inl < 0.25 * n_ref or need_close or weak
-        c2 = (n_inl < n_ref * ratio or need_close or weak) and n_inl > 15
+        c1c = n_inl < cfg.kf_lost_ratio * n_ref or need_close or weak
+        c2 = (n_inl < n_ref * ratio or need_close or weak) and n_inl > cfg.kf_min_inliers
         if not ((c1a or c1b or c1c) and c2):
             return False
-        return idle or queue < 3
+        return idle or queue < cfg.kf_max_queue
 
     def _create_keyframe(self, f: Frame, init: bool = False) -> KeyFrame:
         """Insert f as keyframe (caller holds the lock): observations of its matches + new points from depth."""

@@ -11,17 +11,41 @@ from __future__ import annotations
 
 import logging
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..camera import Camera
 from ..errors import ConfigError, PseudoRGBDError
+from ..flat_config import fill_flat_dataclass
 from . import blueprint as bp
 
 log = logging.getLogger(__name__)
 
 MODES = ("off", "save", "spawn", "serve", "connect")
+
+
+@dataclass
+class VizConfig:
+    """What the Rerun view logs (the ``viz`` section of a preset, configs/presets/*.yaml)."""
+
+    image_scale: float = 0.5  # logged image / depth resolution relative to the tracked frame (0, 1]
+    jpeg_quality: int = 75  # JPEG quality of the logged images [1, 100]
+    depth_every: int = 1  # log the depth map every this many frames
+    trajectory_every: int = 10  # re-log the whole trajectory line every this many frames (and at the end)
+
+    @staticmethod
+    def from_dict(d: dict | None, source: str = "viz") -> "VizConfig":
+        cfg = fill_flat_dataclass(VizConfig, d, source)
+        checks = (("image_scale", 0 < cfg.image_scale <= 1, "a factor in (0, 1]"),
+                  ("jpeg_quality", 1 <= cfg.jpeg_quality <= 100, "an integer in [1, 100]"),
+                  ("depth_every", cfg.depth_every >= 1, "a positive integer"),
+                  ("trajectory_every", cfg.trajectory_every >= 1, "a positive integer"))
+        for key, ok, expected in checks:
+            if not ok:
+                raise ConfigError(f"{source}: key '{key}' = {getattr(cfg, key)!r}: expected {expected}")
+        return cfg
 
 
 class RerunLogger:
@@ -38,10 +62,7 @@ class RerunLogger:
         out_dir: str | Path | None = None,
         url: str | None = None,
         app_id: str = "pseudo-rgbd",
-        image_scale: float = 0.5,  # logged image/depth resolution relative to the input
-        jpeg_quality: int = 75,
-        depth_every: int = 1,  # log the depth map every N frames
-        trajectory_every: int = 10,  # re-log the whole trajectory line every N frames (and at close)
+        cfg: VizConfig | None = None,
         grpc_port: int | None = None,
         web_port: int | None = None,
         recording_id: str | None = None,
@@ -52,13 +73,14 @@ class RerunLogger:
             raise ConfigError("--rerun save: expected an output directory")
         if mode == "connect" and not url:
             raise ConfigError("--rerun connect: expected the viewer's URL in --rerun-url (e.g. rerun+http://127.0.0.1:9876/proxy)")
-        if not 0 < image_scale <= 1:
-            raise ConfigError(f"rerun image_scale: expected a factor in (0, 1], got {image_scale}")
+        cfg = cfg or VizConfig()
+        if not 0 < cfg.image_scale <= 1:
+            raise ConfigError(f"viz image_scale: expected a factor in (0, 1], got {cfg.image_scale}")
         self.mode = mode
-        self.image_scale = float(image_scale)
-        self.jpeg_quality = int(jpeg_quality)
-        self.depth_every = max(1, int(depth_every))
-        self.trajectory_every = max(1, int(trajectory_every))
+        self.image_scale = float(cfg.image_scale)
+        self.jpeg_quality = int(cfg.jpeg_quality)
+        self.depth_every = max(1, int(cfg.depth_every))
+        self.trajectory_every = max(1, int(cfg.trajectory_every))
         self.path: Path | None = None
         self.url: str | None = None
         self._lock = threading.Lock()

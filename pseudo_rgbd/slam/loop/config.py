@@ -1,5 +1,5 @@
-"""Loop-closing / relocalisation settings: one flat dataclass, loaded from configs/loop.yaml (every key
-documented there). Defaults come from the parameter dataclasses of the modules, so they live once."""
+"""Loop-closing / relocalisation settings: one flat dataclass, the ``loop`` section of a preset
+(configs/presets/*.yaml, pseudo_rgbd/settings.py). Defaults come from the parameter dataclasses of the modules, so they live once."""
 
 from __future__ import annotations
 
@@ -9,13 +9,13 @@ from pathlib import Path
 
 
 from ...errors import ConfigError
-from ...flat_config import fill_flat_dataclass, read_yaml_mapping
-from ...paths import CONFIGS_DIR, MODELS_DIR
+from ...flat_config import fill_flat_dataclass
+from ...paths import VOCAB_DIR
 from .pose_graph import PoseGraphParams
 from .relocalization import RelocParams
 from .verification import RansacParams, VerifyParams
 
-DEFAULT_VOCABULARY = MODELS_DIR / "vocab" / "orb_k10_L5.npz"
+DEFAULT_VOCABULARY = VOCAB_DIR / "orb_k10_L5.npz"
 _V, _R, _G, _L = VerifyParams, RansacParams, PoseGraphParams, RelocParams
 
 
@@ -109,11 +109,3 @@ class LoopConfig:
         if cfg.verify_refine not in ("pnp", "twoview", "3d"):
             raise ConfigError(f"{source}: key 'verify_refine': expected pnp, twoview or 3d, got {cfg.verify_refine!r}")
         return cfg
-
-    @staticmethod
-    def from_yaml(path: str | Path) -> "LoopConfig":
-        return LoopConfig.from_dict(read_yaml_mapping(path, "loop config"), str(path))
-
-
-def default_loop_config_path() -> Path:
-    return CONFIGS_DIR / "loop.yaml"

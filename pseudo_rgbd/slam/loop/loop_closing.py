@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...background import BackgroundWorker
 from ...geometry.transforms import inv_T
-from ..worker import QueueWorker
 from .config import LoopConfig
 from .database import ConsistencyChecker, KeyframeDatabase
 from .pose_graph import correct_points, essential_graph_edges, loop_correction, optimize_pose_graph
@@ -121,7 +121,7 @@ class LoopCloser:
         # called as f(kf, epoch) in this thread after each place-recognition loop (System: global BA)
         self.after_correction = None
         self.time_s = 0.0
-        self._worker = QueueWorker("loop-closing", self._process_items, threaded)
+        self._worker = BackgroundWorker("loop-closing", self._process_items, threaded)
 
     # ------------------------------------------------------------------------------ interface
     @property
@@ -166,11 +166,11 @@ class LoopCloser:
 
     def finish(self, timeout: float = 120.0) -> None:
         """Process the queued keyframes, then stop the thread."""
-        self._worker.stop(drain=True, timeout=timeout)
+        self._worker.join(timeout)
 
     def abort(self) -> None:
         """Stop after the keyframe being processed (its correction and global BA finish first)."""
-        self._worker.stop(drain=False, timeout=30)
+        self._worker.abort()
 
     def _process_items(self, kfs: list) -> None:
         for kf in kfs:

@@ -15,6 +15,7 @@ from typing import Callable
 import cv2
 import numpy as np
 
+from ...camera.camera import Camera
 from ...features import match_bruteforce
 from ...geometry.transforms import inv_T, make_T
 from .database import Covisibility, KeyframeDatabase
@@ -79,11 +80,8 @@ RefineFn = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.n
 
 def _reproj_err(T_cw: np.ndarray, Xw: np.ndarray, uv: np.ndarray, K: np.ndarray) -> np.ndarray:
     Xc = Xw @ T_cw[:3, :3].T + T_cw[:3, 3]
-    z = Xc[:, 2]
-    zs = np.where(z > 1e-9, z, 1e-9)
-    u = K[0, 0] * Xc[:, 0] / zs + K[0, 2]
-    v = K[1, 1] * Xc[:, 1] / zs + K[1, 2]
-    e = np.hypot(u - uv[:, 0], v - uv[:, 1])
+    uv_p, z = Camera.from_K(K).project(Xc, 1e-9, front=True)
+    e = np.hypot(uv_p[:, 0] - uv[:, 0], uv_p[:, 1] - uv[:, 1])
     return np.where(z > 1e-9, e, np.inf)
 
 

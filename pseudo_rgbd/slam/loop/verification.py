@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from ...camera.camera import Camera, StereoCamera
 from ...features import hamming, match_bruteforce, unique_best
 from ...geometry.transforms import inv_T, make_T, umeyama
 
@@ -43,10 +44,7 @@ class KeyframeFeatures:
         z = np.asarray(depth, np.float64)
         ok = np.isfinite(z) & (z > min_depth)
         Xc = np.full((len(uv), 3), np.nan)
-        zz = z[ok]
-        Xc[ok, 0] = (uv[ok, 0] - K[0, 2]) / K[0, 0] * zz
-        Xc[ok, 1] = (uv[ok, 1] - K[1, 2]) / K[1, 1] * zz
-        Xc[ok, 2] = zz
+        Xc[ok] = Camera.from_K(K).unproject(uv[ok], z[ok])
         return KeyframeFeatures(np.ascontiguousarray(desc, np.uint8), uv, Xc, nodes)
 
 
@@ -106,8 +104,8 @@ def match_by_projection(T_ab: np.ndarray, Xb: np.ndarray, desc_b: np.ndarray, uv
     Xa = Xb[jb] @ T_ab[:3, :3].T + T_ab[:3, 3]
     front = Xa[:, 2] > 1e-6
     jb, Xa = jb[front], Xa[front]
-    u = K[0, 0] * Xa[:, 0] / Xa[:, 2] + K[0, 2]
-    v = K[1, 1] * Xa[:, 1] / Xa[:, 2] + K[1, 2]
+    uv_p, _ = Camera.from_K(K).project(Xa, 1e-6, front=True)  # z > 1e-6: divides by z
+    u, v = uv_p[:, 0], uv_p[:, 1]
     inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
     jb, u, v, zp = jb[inside], u[inside], v[inside], Xa[inside, 2]
     if len(jb) == 0:
@@ -185,16 +183,15 @@ class _Residual:
         self.src, self.dst, self.p = src, dst, p
         self.pix = uv_src is not None and uv_dst is not None and K is not None and p.th_px > 0
         if self.pix:
-            self.uv_src, self.uv_dst, self.K = uv_src, uv_dst, K
+            self.uv_src, self.uv_dst, self.cam = uv_src, uv_dst, Camera.from_K(K)
         else:
             rng_ = 0.5 * (np.linalg.norm(src, axis=1) + np.linalg.norm(dst, axis=1))
             self.tol2 = (p.th_abs + p.th_rel * rng_) ** 2
 
     def _proj_err2(self, X, uv):
-        z = X[..., 2]
-        zs = np.where(z > 1e-9, z, 1e-9)
-        du = self.K[0, 0] * X[..., 0] / zs + self.K[0, 2] - uv[:, 0]
-        dv = self.K[1, 1] * X[..., 1] / zs + self.K[1, 2] - uv[:, 1]
+        uv_p, z = self.cam.project(X, 1e-9, front=True)
+        du = uv_p[..., 0] - uv[:, 0]
+        dv = uv_p[..., 1] - uv[:, 1]
         return np.where(z > 1e-9, du * du + dv * dv, np.inf)
 
     def __call__(self, R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -348,9 +345,9 @@ def refine_by_reprojection(T_cand_cur: np.ndarray, X_cand: np.ndarray, uv_cur: n
     3D-3D fit weighs depth errors as much as lateral ones; with learned depth (errors ~10 %) the
     reprojection pins rotation and lateral translation much better. Returns the input when fewer than
     min_inliers survive."""
-    from ..optimizer import Intrinsics, optimize_pose
+    from ..optimizer import optimize_pose
 
-    intr = Intrinsics(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), 0.0)
+    intr = StereoCamera(Camera.from_K(K), 0.0)
     n = len(X_cand)
     r = optimize_pose(intr, inv_T(T_cand_cur), X_cand, uv_cur, np.full(n, np.nan), np.ones(n), chi2, chi2)
     if int(r.inlier.sum()) < min_inliers:
@@ -422,12 +419,12 @@ def refine_two_view(T_cand_cur: np.ndarray, X_cur: np.ndarray, X_cand: np.ndarra
     between distant views exceeds 10 %, the pixels fix the rotation and translation direction and the
     depths only the scale. X_*: camera-frame points (N,3), uv_*: (N,2) px. Returns (T_cand_cur, inlier
     (N,) bool: neither observation is a chi^2 outlier after the robust pass)."""
-    from ..optimizer import BAProblem, Intrinsics, local_bundle_adjustment
+    from ..optimizer import BAProblem, local_bundle_adjustment
 
     n = len(X_cand)
     bf = float(K[0, 0]) * 0.1  # virtual baseline: 0.1 depth units (only bf / depth sigma matters)
     z_med = float(np.median(X_cand[:, 2]))
-    intr = Intrinsics(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), bf)
+    intr = StereoCamera(Camera.from_K(K), bf)
     uv = np.r_[uv_cand, uv_cur].astype(np.float64)
     ur = np.r_[uv_cand[:, 0] - bf / X_cand[:, 2], uv_cur[:, 0] - bf / X_cur[:, 2]]
     prob = BAProblem(intr, np.stack([np.eye(4), T_cand_cur]), np.array([True, False]), X_cand.astype(np.float64),

@@ -11,23 +11,24 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from ...errors import SequenceError
+from ...errors import ConfigError, SequenceError
 from ...io.frame import to_gray
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff")
 _SYNTH = re.compile(r"^synth:(room|street):(\d+)(?::(\d+)x(\d+))?(?::(\d+))?$")
 
 
-def iter_images(source: str, every: int = 1) -> Iterator[np.ndarray]:
+def iter_images(source: str, every: int = 1, generate=None) -> Iterator[np.ndarray]:
     """Grayscale uint8 images of one input (every ``every``-th frame of a sequence or folder;
-    a ``@START:STOP:STEP`` suffix selects frames first)."""
+    a ``@START:STOP:STEP`` suffix selects frames first). ``generate``: the scene generator for ``synth:`` sources
+    (pseudo_rgbd.synth.generate; `pseudo-rgbd vocab` passes it)."""
     frames = None
     if "@" in source and not Path(source).exists():
         source, frames = source.rsplit("@", 1)
     m = _SYNTH.match(source)
     if m:
-        from ...synth import generate
-
+        if generate is None:
+            raise ConfigError(f"{source}: a synth: source needs the scene generator (pseudo-rgbd vocab passes it)")
         kind, n = m.group(1), int(m.group(2))
         w, h = (int(m.group(3)), int(m.group(4))) if m.group(3) else (640, 480)
         seed = int(m.group(5)) if m.group(5) else 0
@@ -50,7 +51,7 @@ def iter_images(source: str, every: int = 1) -> Iterator[np.ndarray]:
 
 
 def collect_descriptors(sources: list[str], n_features: int = 1000, every: int = 1, max_width: int = 0,
-                        progress: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                        progress: bool = True, generate=None) -> tuple[np.ndarray, np.ndarray]:
     """(descriptors (N,32) uint8, image id (N,)) of all inputs, with the SLAM's ORB extractor.
 
     max_width > 0 resizes wider images to that width first (as the SLAM's tracking_width)."""
@@ -65,7 +66,7 @@ def collect_descriptors(sources: list[str], n_features: int = 1000, every: int =
         bar = tqdm(desc="ORB", unit="img")
     n_img = 0
     for src in sources:
-        for g in iter_images(src, every):
+        for g in iter_images(src, every, generate):
             if max_width and g.shape[1] > max_width:
                 h = int(round(g.shape[0] * max_width / g.shape[1]))
                 g = cv2.resize(g, (max_width, h), interpolation=cv2.INTER_AREA)

@@ -1,13 +1,14 @@
-"""`pseudo-rgbd eval depth`: depth metrics of an exported model against a sequence's sensor depth.
+"""Depth models scored over a sequence: Eigen depth metrics against sensor depth, and scale consistency.
 
-  pseudo-rgbd eval depth --model models/NAME --data PATH [--frames A:B:C] [--max-depth 10] [--min-depth 0.1]
-                         [--no-median] [--crop none|garg|eigen|nyu] [--mask-dir DIR [--outside]] [--json FILE]
+  evaluate_depth_model(model_dir, data_path, ...)   the metrics of `pseudo-rgbd eval depth`
+  evaluate_consistency(model_dir, data_path, ...)   the scale consistency of `pseudo-rgbd eval consistency`
 Each frame with ground-truth depth is predicted (OnnxModel.predict_depth, at the image size), median-scaled
-per image (unless --no-median) and scored with pseudo_rgbd.eval.depth_metrics; metrics are averaged over
-images.  Output keys: abs_rel, sq_rel, rmse, rmse_log, log10, a1, a2, a3, n_images (+ scale_mean, scale_std,
-n_skipped, model, data, frames, settings).  With --mask-dir (one PNG per source frame, nonzero = in the region,
-e.g. the masks/ of `pseudo-rgbd synth --moving N`) the metrics cover the region's pixels only (--outside: the
-rest), while the median scale still comes from the whole image (pseudo_rgbd.eval.depth_metrics).
+per image (unless median_scaling=False) and scored with pseudo_rgbd.eval.depth_metrics; metrics are averaged
+over images.  Result keys: abs_rel, sq_rel, rmse, rmse_log, log10, a1, a2, a3, n_images (+ scale_mean,
+scale_std, n_skipped, model, data, frames, settings).  With mask_dir (one PNG per source frame, nonzero = in the
+region, e.g. the masks/ of `pseudo-rgbd synth --moving N`) the metrics cover the region's pixels only (outside:
+the rest), while the median scale still comes from the whole image (pseudo_rgbd.eval.depth_metrics).
+The model is loaded with pseudo_rgbd.learning.onnx_model (onnxruntime, no torch) unless one is passed in.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ..errors import ModelError, SequenceError
+from .depth_metrics import DepthMetricsAccumulator
 
 CROP_CHOICES = ("none", "garg", "eigen", "nyu")
 
@@ -69,9 +71,8 @@ def evaluate_depth_model(model_dir, data_path, frames: str | None = None, max_de
     ``mask_dir``) are skipped.  Returns the metric dict (see module docstring) and writes it to ``json`` when
     given.  SequenceError if no frame has ground truth.
     """
-    from ..eval.depth_metrics import DepthMetricsAccumulator
     from ..io.sequences import open_sequence
-    from .onnx_model import load_model
+    from ..learning.onnx_model import load_model
 
     crop = None if crop in (None, "none") else crop
     if crop not in (None, "garg", "eigen", "nyu"):
@@ -107,10 +108,7 @@ def evaluate_depth_model(model_dir, data_path, frames: str | None = None, max_de
                 "max_depth": max_depth, "median_scaling": median_scaling,
                 "crop": crop or "none", "mask_dir": None if mask_dir is None else str(mask_dir),
                 "region": None if mask_dir is None else ("outside" if outside else "inside")})
-    if json:
-        p = Path(json)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(_json.dumps(res, indent=2) + "\n")
+    _write_result(json, res)
     return res
 
 
@@ -126,9 +124,9 @@ def evaluate_consistency(model_dir, data_path, frames: str | None = None, thresh
     """
     import numpy as np
 
-    from ..eval.consistency import depth_consistency
+    from .consistency import depth_consistency
     from ..io.sequences import open_sequence
-    from .onnx_model import load_model
+    from ..learning.onnx_model import load_model
 
     if model is None:
         model = load_model(model_dir, num_threads=num_threads)
@@ -159,75 +157,13 @@ def evaluate_consistency(model_dir, data_path, frames: str | None = None, thresh
            "global_scale": s, "scale_cv": float(r.std() / r.mean()), "fitness": c["fitness"],
            "inlier_rmse": c["inlier_rmse"], "pairs": c["pairs"], "threshold": threshold, "stride": stride,
            "subsample": subsample, "max_depth": max_depth}
+    _write_result(json, res)
+    return res
+
+
+def _write_result(json, res: dict) -> None:
+    """Write the result dict to the JSON file ``json`` (nothing when it is None or empty)."""
     if json:
         p = Path(json)
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_text(_json.dumps(res, indent=2) + "\n")
-    return res
-
-
-def register_eval_consistency(eval_subparsers) -> None:
-    """`pseudo-rgbd eval consistency --model models/NAME --data PATH [--frames A:B:C] [--json F]`."""
-    p = eval_subparsers.add_parser(
-        "consistency", help="scale consistency of a depth model over a sequence with depth + poses",
-        description="One global scale for all predictions; reports scale_cv (std/mean of per-image median "
-                    "ratios) and the Open3D registration fitness / inlier RMSE of consecutive frames moved "
-                    "with the ground-truth poses (higher fitness, lower RMSE and scale_cv = more consistent).")
-    p.add_argument("--model", required=True, type=Path, help="model folder (models/NAME)")
-    p.add_argument("--data", required=True, help="sequence with depth and poses (7-Scenes, TUM RGB-D, ...)")
-    p.add_argument("--frames", default=None, metavar="A:B:C", help="frames START:STOP:STEP (default all)")
-    p.add_argument("--threshold", type=float, default=0.05, help="inlier distance, m (0.05)")
-    p.add_argument("--max-depth", type=float, default=10.0, help="cap of GT and predictions, m (10)")
-    p.add_argument("--subsample", type=int, default=4, help="pixel step of the back-projection (4)")
-    p.add_argument("--json", type=Path, default=None, help="write the result to this JSON file")
-    p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (2)")
-    p.set_defaults(func=_run_consistency)
-
-
-def _run_consistency(args) -> int:
-    r = evaluate_consistency(args.model, args.data, args.frames, args.threshold, args.max_depth, args.subsample,
-                             num_threads=args.threads, json=args.json)
-    print(f"consistency over {r['n_images']} images, {r['pairs']} pairs (global scale {r['global_scale']:.4f}): "
-          f"scale_cv {r['scale_cv']:.4f}  fitness {r['fitness']:.4f}  inlier_rmse {r['inlier_rmse']:.4f} m")
-    return 0
-
-
-def register_eval_depth(eval_subparsers) -> None:
-    """Add the `depth` sub-command to `pseudo-rgbd eval`."""
-    p = eval_subparsers.add_parser(
-        "depth", help="depth metrics (AbsRel, RMSE, delta<1.25^k) of a model against sensor depth",
-        description="Predict depth for each frame of --data with --model and compare it with the sequence's "
-        "ground-truth depth (Eigen metrics; per-image median scaling unless --no-median).",
-    )
-    p.add_argument("--model", required=True, type=Path, help="model folder (models/NAME)")
-    p.add_argument("--data", required=True, help="sequence with depth (7-Scenes, TUM RGB-D, ...)")
-    p.add_argument("--frames", default=None, metavar="A:B:C", help="frames START:STOP:STEP (default all)")
-    p.add_argument("--max-depth", type=float, default=10.0, help="ignore GT beyond and cap predictions at, m (10)")
-    p.add_argument("--min-depth", type=float, default=0.1, help="ignore GT below and clip predictions at, m (0.1)")
-    p.add_argument("--no-median", action="store_true", help="no per-image median scaling (metric models)")
-    p.add_argument("--crop", choices=CROP_CHOICES, default="none", help="evaluation crop (none)")
-    p.add_argument("--mask-dir", type=Path, default=None,
-                   help="folder of per-frame PNG masks (k-th file = source frame k, nonzero = region): score only "
-                   "the region's pixels, e.g. the masks/ of `synth --moving N`; the median scale uses the whole image")
-    p.add_argument("--outside", action="store_true", help="with --mask-dir: score the pixels outside the masks")
-    p.add_argument("--calib", type=Path, default=None,
-                   help="calibration file overriding the sequence's; its depth_* keys register an unregistered "
-                   "depth camera to the colour images (e.g. configs/calib/7scenes-color.yaml)")
-    p.add_argument("--json", type=Path, default=None, help="write the metrics to this JSON file")
-    p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads (2)")
-    p.set_defaults(func=_run)
-
-
-def _run(args) -> int:
-    res = evaluate_depth_model(args.model, args.data, args.frames, args.max_depth, args.min_depth, args.crop,
-                               args.json, median_scaling=not args.no_median, num_threads=args.threads,
-                               mask_dir=args.mask_dir, outside=args.outside, calib=args.calib)
-    where = "" if res["region"] is None else f", {res['region']} the masks"
-    print(f"depth metrics over {res['n_images']} images ({'median-scaled' if res['median_scaling'] else 'raw'}, "
-          f"{res['min_depth']}-{res['max_depth']} m, crop {res['crop']}{where})")
-    keys = ("abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "a1", "a2", "a3")
-    print("  " + " ".join(f"{k:>9}" for k in keys))
-    print("  " + " ".join(f"{res[k]:9.4f}" for k in keys))
-    if args.json:
-        print(f"wrote {args.json}")
-    return 0
