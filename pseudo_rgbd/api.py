@@ -130,7 +130,7 @@ class Slam:
         return self.result
 
     def write(self, out_dir: str | Path) -> dict:
-        """Write the run's outputs (docs/outputs.md) into out_dir; returns the run.json dict."""
+        """Write the run's outputs (docs/OUTPUTS.md) into out_dir; returns the run.json dict."""
         from .slam.run_outputs import write_outputs
 
         return write_outputs(self.finish(), out_dir, {"camera": self.camera.to_dict(), "depth": self.depth})
@@ -146,7 +146,7 @@ class Slam:
         return warnings
 
     def save_map(self, map_dir: str | Path) -> dict:
-        """Write the map (docs/outputs.md, "Saved maps") after finish(); returns its manifest."""
+        """Write the map (docs/OUTPUTS.md, "Saved maps") after finish(); returns its manifest."""
         self.finish()
         return self.system.save_map(map_dir, self._map_identity(), {"input": "api", "depth": self.depth})
 

@@ -179,3 +179,27 @@ def test_localize_goes_on_by_odometry_where_the_saved_map_ends(room, tmp_path):
     odo = info["stats"]["odometry_frames"]
     assert info["tracked"] == 110 and info["keyframes"] == 0 and len(odo) >= 20 and min(odo) >= 25
     assert ate(read_tum(out / "groundtruth.tum"), read_tum(out / "trajectory.tum"), align="se3")["rmse"] < 0.02
+
+
+def test_a_two_session_map_exports_to_colmap_and_nerfstudio(mapped, tmp_path):
+    """Every session's keyframes, with its images re-read from that session's input, at the map's poses."""
+    pycolmap = pytest.importorskip("pycolmap")  # a test-only extra (pip install '.[test]')
+    folder, root = mapped
+    assert main(["run", str(folder), "--frames", "70:110", "--out", str(tmp_path / "s2"), "--load-map",
+                 str(root / "map"), "--save-map", str(tmp_path / "map")] + FLAGS) == 0
+    kfs = sorted(load_map(tmp_path / "map").map.good_keyframes(), key=lambda k: (k.session, k.id))
+    assert {k.session for k in kfs} == {0, 1}
+    assert main(["map", "export", str(tmp_path / "map"), "--format", "colmap", "--out", str(tmp_path / "c")]) == 0
+    rec = pycolmap.Reconstruction(str(tmp_path / "c" / "sparse" / "0"))
+    assert rec.num_images() == len(kfs) and rec.num_points3D() == load_map(tmp_path / "map").map.points.good_ids().size
+    by_name = {im.name: im for im in rec.images.values()}
+    for k in kfs:  # session number, then the frame's source index (30 fps timestamps)
+        im = by_name[f"{k.session:02d}_{round(k.timestamp * 30):06d}.jpg"]
+        cfw = im.cam_from_world() if callable(im.cam_from_world) else im.cam_from_world
+        assert np.allclose(cfw.matrix() @ k.T_wc, np.eye(4)[:3], atol=1e-6)
+        assert (tmp_path / "c" / "images" / im.name).is_file()
+    assert main(["map", "export", str(tmp_path / "map"), "--format", "nerfstudio", "--out", str(tmp_path / "n")]) == 0
+    doc = json.loads((tmp_path / "n" / "transforms.json").read_text())
+    assert len(doc["frames"]) == len(kfs) and {"fl_x", "fl_y", "cx", "cy", "w", "h"} <= set(doc)
+    T = np.array(doc["frames"][-1]["transform_matrix"]) @ np.diag([1.0, -1.0, -1.0, 1.0])  # OpenGL -> OpenCV axes
+    assert np.allclose(T, kfs[-1].T_wc, atol=1e-9)

@@ -13,7 +13,9 @@ def register(subparsers) -> None:
                                    "input) and the map points of a `pseudo-rgbd run` folder: --format colmap writes "
                                    "OUT/sparse/0/{cameras,images,points3D}.txt + OUT/images/, nerfstudio "
                                    "OUT/transforms.json + OUT/images/ + OUT/points.ply, ply the coloured map points. "
-                                   "From a saved map (--save-map DIR): --format tum writes OUT/trajectory.tum (every "
+                                   "From a saved map (--save-map DIR): colmap and nerfstudio as well (the keyframes "
+                                   "of every session, images re-read from each session's input, named SS_NNNNNN.jpg "
+                                   "when there are several), --format tum writes OUT/trajectory.tum (every "
                                    "session's frames at the map's current poses, sessions in order) and "
                                    "OUT/keyframes.tum; --format ply its map points.")
     e.add_argument("run_dir", help="the --out folder of `pseudo-rgbd run` (run.json, keyframes.tum, map_points.ply), "
@@ -71,6 +73,7 @@ def _saved_map_export(d, fmt: str, out) -> dict:
     import numpy as np
 
     from ..errors import ConfigError
+    from ..io.export import export_run
     from ..io.ply import write_ply
     from ..io.trajectory import Trajectory, write_tum
     from ..slam.map_io import load_map, session_poses
@@ -83,9 +86,10 @@ def _saved_map_export(d, fmt: str, out) -> dict:
         good = m.points.good_ids()
         write_ply(out / "map_points.ply", m.points.pos[good], m.points.color[good])
         return {"points": len(good)}
+    if fmt in ("colmap", "nerfstudio"):
+        return export_run(_saved_map_as_run(d, s), fmt, out)
     if fmt != "tum":
-        raise ConfigError(f"--format {fmt}: a saved map exports --format tum or ply (colmap and nerfstudio read the "
-                          "keyframe images of a run folder: export the --out folder of the run)")
+        raise ConfigError(f"--format {fmt}: expected colmap, nerfstudio, ply or tum")
     poses = [session_poses(m, x) for x in s.sessions]
     stamps = [np.asarray(x.stamp, np.float64) for x in s.sessions]
     traj = Trajectory(np.concatenate(stamps) if stamps else np.zeros(0),
@@ -95,6 +99,31 @@ def _saved_map_export(d, fmt: str, out) -> dict:
     write_tum(out / "keyframes.tum", Trajectory(np.array([k.timestamp for k in kfs]),
                                                 np.array([k.T_wc for k in kfs]).reshape(-1, 4, 4)))
     return {"sessions": len(s.sessions), "frames": len(traj), "keyframes": len(kfs)}
+
+
+def _saved_map_as_run(d, s):
+    """A saved map as an export's RunFolder: its good keyframes (by session), points, every session's input to read
+    the keyframe images again, and the native camera of the first session's input."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from ..errors import SequenceError
+    from ..io.export import RunFolder
+    from ..io.sequences import open_sequence
+    from ..io.trajectory import Trajectory
+
+    m = s.map
+    kfs = sorted(m.good_keyframes(), key=lambda k: (k.session, k.id))
+    inputs = [{"input": x.get("input"), "frame_selection": x.get("frames"), "calib": x.get("calib"),
+               "live": x.get("live", False)} for x in s.manifest.get("sessions", [])]
+    if not kfs or not inputs or not inputs[0]["input"]:
+        raise SequenceError(f"{d}: no keyframes or no session input to read the keyframe images from")
+    camera = open_sequence(inputs[0]["input"], inputs[0]["frame_selection"], inputs[0]["calib"]).camera
+    good = m.points.good_ids()
+    keyframes = Trajectory(np.array([k.timestamp for k in kfs]), np.array([k.T_wc for k in kfs]).reshape(-1, 4, 4))
+    return RunFolder(Path(d), camera, keyframes, m.points.pos[good], m.points.color[good], s.manifest, inputs,
+                     np.array([k.session for k in kfs], np.int64))
 
 
 def info(args) -> int:

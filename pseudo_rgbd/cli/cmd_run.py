@@ -21,7 +21,7 @@ def register(subparsers) -> None:
         "run", help="run the Pseudo-RGBD SLAM on a video / image folder / dataset sequence",
         description="Track a sequence with ORB features + predicted (or sensor) depth, ORB-SLAM2 style on GTSAM. "
                     "Writes trajectory.tum, trajectory.kitti, keyframes.tum, map_points.ply and run.json to --out "
-                    "(docs/outputs.md); while it runs, OUT/trajectory.partial.tum holds every tracked frame.",
+                    "(docs/OUTPUTS.md); while it runs, OUT/trajectory.partial.tum holds every tracked frame.",
     )
     p.add_argument("input", help="video file, image folder, TUM RGB-D folder, KITTI sequence folder, 7-Scenes folder, "
                                  "or live: a camera (0, /dev/video0) or a stream URL (rtsp://, http:// MJPEG) with "
@@ -74,7 +74,7 @@ def register(subparsers) -> None:
                         "a FIFO, or - for stdout (the end-of-run summary then goes to stderr)")
     p.add_argument("--save-map", default=None, metavar="DIR",
                    help="write the map (keyframes, map points, covisibility, loop edges, every session's frame "
-                        "records) to DIR at the end, also after Ctrl-C (docs/outputs.md, 'Saved maps')")
+                        "records) to DIR at the end, also after Ctrl-C (docs/OUTPUTS.md, 'Saved maps')")
     p.add_argument("--load-map", default=None, metavar="DIR",
                    help="start in a map saved with --save-map: the first frames are relocalised against it and new "
                         "keyframes join it (multi-session). Refused when the camera or the vocabulary differ")
@@ -177,7 +177,7 @@ def run(args) -> int:
              "unreadable_frames": getattr(seq, "unreadable", []), "dropped_frames": getattr(seq, "dropped", []),
              "map": {"loaded": args.load_map, "saved": args.save_map, "localize": bool(args.localize),
                      "session": len(saved.sessions) if saved is not None else 0}}
-    session = {"input": str(args.input), "frames": args.frames, "depth": args.depth,
+    session = {"input": str(args.input), "frames": args.frames, "calib": args.calib, "depth": args.depth,
                "model": extra["model"], "localize": bool(args.localize), "date": time.strftime("%Y-%m-%dT%H:%M:%S")}
 
     # the trajectory, map points and run.json are written as soon as the result exists, before the dense map and

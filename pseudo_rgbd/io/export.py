@@ -1,5 +1,6 @@
-"""Export a run folder (the --out of `pseudo-rgbd run`) for 3D reconstruction, NeRF or Gaussian splatting: a COLMAP
-text model, a nerfstudio ``transforms.json``, or a coloured PLY of the map points.
+"""Export a run folder (the --out of `pseudo-rgbd run`) or a saved map (``run --save-map``; cli/cmd_map.py makes it a
+RunFolder) for 3D reconstruction, NeRF or Gaussian splatting: a COLMAP text model, a nerfstudio ``transforms.json``,
+or a coloured PLY of the map points.
 
 The keyframes are exported: their poses from keyframes.tum (T_wc, the map's units: metres with sensor depth, the
 network's units otherwise), their images re-read from the run's input (run.json ``input``, ``frame_selection``,
@@ -11,7 +12,6 @@ matrices in its OpenGL camera axes (x right, y up, z backwards).
 from __future__ import annotations
 
 import json
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,14 +30,25 @@ OPENGL_AXES = np.diag([1.0, -1.0, -1.0, 1.0])  # OpenCV camera axes (x right, y 
 
 @dataclass
 class RunFolder:
-    """What an export needs from a run folder: the native camera, keyframe poses, map points, the input."""
+    """What an export needs from a run folder or a saved map: the native camera, keyframe poses, map points, and the
+    inputs to read the keyframe images from again."""
 
     path: Path
     camera: Camera
     keyframes: Trajectory
     points: np.ndarray  # (N,3) world, map units
     colors: np.ndarray  # (N,3) uint8
-    info: dict  # run.json
+    info: dict  # run.json (a saved map: its manifest)
+    # the inputs as run read them ({input, frame_selection, calib, live}; a saved map: one per session) and the index
+    # of each keyframe's input; None: run.json's own input for every keyframe
+    inputs: list[dict] | None = None
+    kf_input: np.ndarray | None = None
+
+    def sources(self) -> tuple[list[dict], np.ndarray]:
+        if self.inputs is not None:
+            return self.inputs, np.asarray(self.kf_input, np.int64)
+        keys = ("input", "frame_selection", "calib", "live")
+        return [{k: self.info.get(k) for k in keys}], np.zeros(len(self.keyframes), np.int64)
 
 
 def load_run(run_dir: str | Path) -> RunFolder:
@@ -57,26 +68,38 @@ def load_run(run_dir: str | Path) -> RunFolder:
 
 
 def keyframe_images(run: RunFolder, out_dir: Path) -> list[str]:
-    """Write each keyframe's input frame as out_dir/NNNNNN.jpg (NNNNNN = its source index); the file names in
-    keyframe order. The input is read again (run.json input, frame_selection, calib)."""
+    """Write each keyframe's input frame as out_dir/NNNNNN.jpg (NNNNNN = its source index; with several inputs
+    SS_NNNNNN.jpg, SS = the input's number); the file names in keyframe order. Each input is read again (its input,
+    frame_selection, calib)."""
+    inputs, kf_input = run.sources()
+    names: list[str | None] = [None] * len(run.keyframes)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for j, src in enumerate(inputs):
+        sel = np.flatnonzero(kf_input == j)
+        if len(sel):
+            prefix = f"{j:02d}_" if len(inputs) > 1 else ""
+            for i, name in zip(sel.tolist(), _input_images(run, src, run.keyframes.stamps[sel], out_dir, prefix)):
+                names[i] = name
+    return names  # type: ignore[return-value]
+
+
+def _input_images(run: RunFolder, src: dict, want: np.ndarray, out_dir: Path, prefix: str) -> list[str]:
+    """The frames of one input at the timestamps ``want``, written as out_dir/PREFIXNNNNNN.jpg; their names."""
     import cv2
 
     from .sequences import open_sequence
 
-    src = run.info.get("input")
-    if not src or run.info.get("live"):
-        raise SequenceError(f"{run.path / 'run.json'}: field 'input': expected a file or folder to read the keyframe "
-                            "images from (a live source cannot be read again)")
-    seq = open_sequence(src, run.info.get("frame_selection"), run.info.get("calib"))
-    want = run.keyframes.stamps
+    if not src.get("input") or src.get("live"):
+        raise SequenceError(f"{run.path}: field 'input': expected a file or folder to read the keyframe images from "
+                            "(a live source cannot be read again)")
+    seq = open_sequence(src["input"], src.get("frame_selection"), src.get("calib"))
     names: list[str | None] = [None] * len(want)
-    out_dir.mkdir(parents=True, exist_ok=True)
     left = len(want)
     for fd in seq:
         k = np.flatnonzero(np.abs(want - fd.timestamp) <= STAMP_TOL)
         if len(k) == 0:
             continue
-        name = f"{fd.index:06d}.jpg"
+        name = f"{prefix}{fd.index:06d}.jpg"
         cv2.imwrite(str(out_dir / name), cv2.cvtColor(fd.image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 95])
         for i in k:
             names[i] = name
@@ -85,7 +108,8 @@ def keyframe_images(run: RunFolder, out_dir: Path) -> list[str]:
             break
     missing = [float(want[i]) for i, n in enumerate(names) if n is None]
     if missing:
-        raise SequenceError(f"{src}: no frame at the timestamps of keyframes {missing[:5]} (is it the run's input?)")
+        raise SequenceError(f"{src['input']}: no frame at the timestamps of keyframes {missing[:5]} (is it the run's "
+                            "input?)")
     return names  # type: ignore[return-value]
 
 
@@ -136,16 +160,17 @@ def export_nerfstudio(run: RunFolder, out: Path) -> dict:
     return {"images": len(names), "points": len(run.points), "transforms": str(out / "transforms.json")}
 
 
-def export_run(run_dir: str | Path, fmt: str, out: str | Path) -> dict:
-    """Export the run folder as ``fmt`` (colmap | nerfstudio | ply) into ``out``; returns a summary."""
+def export_run(run_dir: str | Path | RunFolder, fmt: str, out: str | Path) -> dict:
+    """Export the run folder (or a RunFolder, e.g. of a saved map) as ``fmt`` (colmap | nerfstudio | ply) into
+    ``out``; returns a summary."""
     if fmt not in FORMATS:
         raise SequenceError(f"--format '{fmt}': expected one of {', '.join(FORMATS)}")
-    run = load_run(run_dir)
+    run = run_dir if isinstance(run_dir, RunFolder) else load_run(run_dir)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if fmt == "colmap":
         return export_colmap(run, out)
     if fmt == "nerfstudio":
         return export_nerfstudio(run, out)
-    shutil.copyfile(run.path / "map_points.ply", out / "map_points.ply")
+    write_ply(out / "map_points.ply", run.points, run.colors)
     return {"points": len(run.points), "ply": str(out / "map_points.ply")}

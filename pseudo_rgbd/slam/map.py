@@ -60,15 +60,19 @@ class Map:
         pts.obs[p] = {}
         pts.bad[p] = True
 
-    def replace_point(self, q: int, p: int) -> None:
-        """Fuse duplicate q into p: q's observations move to p (unless the keyframe already sees p)."""
-        if q == p:
-            return
+    def replace_point(self, q: int, p: int) -> set[int]:
+        """Fuse duplicate q into p (local mapping's fusion, a loop's duplicated points): q's observations move to p,
+        or are dropped where the keyframe already sees p; q becomes bad. Returns the keyframes touched (none when
+        p is bad). Under the lock."""
         pts = self.points
+        if q == p or pts.bad[p]:
+            return set()
+        touched = set()
         for k, i in list(pts.obs[q].items()):
             kf = self.keyframes.get(k)
             if kf is None or kf.mp[i] != q:
                 continue
+            touched.add(k)
             if k in pts.obs[p]:
                 kf.mp[i] = -1
             else:
@@ -78,6 +82,7 @@ class Map:
         pts.found[p] += pts.found[q]
         pts.obs[q] = {}
         pts.bad[q] = True
+        return touched
 
     def update_connections(self, kf: KeyFrame) -> None:
         """Recompute kf's covisibility weights from shared map points (and the reverse links)."""

@@ -7,7 +7,7 @@ the sessions, counts and the npz file's SHA-256). Both are written through a tem
 manifest last, so a reader sees the previous map or the new one, never half of one. Poses are camera-to-world
 ``T_wc`` in map units (metres with sensor depth, the network's units for pseudo-RGBD). The keyframes' BoW vectors
 are not stored: they follow from the descriptors and the vocabulary (checked by its SHA-256), and are recomputed
-on loading. The format is described in docs/outputs.md ("Saved maps").
+on loading. The format is described in docs/OUTPUTS.md ("Saved maps").
 """
 
 from __future__ import annotations

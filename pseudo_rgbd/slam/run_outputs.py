@@ -1,5 +1,5 @@
 """Files a SLAM run writes: trajectory.tum / .kitti, keyframes.tum, map_points.ply, run.json (schema:
-docs/outputs.md), and while it runs the journal trajectory.partial.tum.
+docs/OUTPUTS.md), and while it runs the journal trajectory.partial.tum.
 
 Every file is written whole or not at all (temporary file + rename). The journal gets each frame's online pose
 (T_wc, map units) the moment it is tracked, one flushed TUM line per frame, so a run killed with SIGKILL leaves
@@ -20,7 +20,7 @@ from .system import TIMING_KEYS, SlamObserver, SlamResult
 
 RUN_FORMAT = "pseudo-rgbd-run"
 # 1: no format fields, stats.observer_errors; 2: format fields, errors; 3: map, stats.odometry_frames; 4: stats
-# points_triangulated, frames_refined, refine_s; 5: preset, config {preset, slam, loop, dense, viz} (docs/outputs.md)
+# points_triangulated, frames_refined, refine_s; 5: preset, config {preset, slam, loop, dense, viz} (docs/OUTPUTS.md)
 RUN_FORMAT_VERSION = 5
 JOURNAL_NAME = "trajectory.partial.tum"
 

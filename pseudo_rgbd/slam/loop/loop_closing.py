@@ -77,30 +77,6 @@ def covisible_within(covis: dict[int, dict[int, int]], kf_id: int, hops: int) ->
     return seen - {kf_id}
 
 
-def replace_point(slam_map, p_old: int, p_new: int) -> set[int]:
-    """Fuse map point p_old into p_new: its observations move to p_new (or are dropped where the
-    keyframe already sees p_new); p_old becomes bad. Returns the keyframes touched. Under the lock."""
-    pts = slam_map.points
-    if p_old == p_new or pts.bad[p_new]:
-        return set()
-    touched = set()
-    for k, i in list(pts.obs[p_old].items()):
-        kf = slam_map.keyframes.get(k)
-        if kf is None or kf.mp[i] != p_old:
-            continue
-        touched.add(k)
-        if k in pts.obs[p_new]:
-            kf.mp[i] = -1
-        else:
-            kf.mp[i] = p_new
-            pts.obs[p_new][k] = i
-    pts.obs[p_old] = {}
-    pts.bad[p_old] = True
-    pts.visible[p_new] += pts.visible[p_old]
-    pts.found[p_new] += pts.found[p_old]
-    return touched
-
-
 class LoopCloser:
     """Keyframe database + loop detection / verification / correction, optionally in its own thread."""
 
@@ -344,7 +320,7 @@ class LoopCloser:
                     if pk < 0 or pts.bad[pk]:
                         continue
                     if pc >= 0 and not pts.bad[pc]:
-                        touched |= replace_point(m, pc, pk)
+                        touched |= m.replace_point(pc, pk)
                     elif kf.id not in pts.obs[pk]:
                         kf.mp[i] = pk
                         pts.obs[pk][kf.id] = i
