@@ -73,21 +73,22 @@ class BackgroundWorker:
 
     def join(self, timeout: float = 120.0) -> None:
         """Handle everything queued, then stop the thread (waits at most ``timeout`` seconds)."""
-        self._stop(timeout)
+        if self._thread is not None and self._thread.is_alive():
+            try:
+                self._q.put(_STOP, timeout=timeout)  # behind the queued items
+            except queue.Full:
+                pass
+            self._thread.join(timeout=timeout)
 
     def abort(self, timeout: float = 30.0) -> None:
         """Stop after the item being handled; the queue is dropped."""
         self._abort.set()
-        self._stop(timeout)
-
-    def _stop(self, timeout: float) -> None:
-        if self._thread is None or not self._thread.is_alive():
-            return
-        try:
-            self._q.put(_STOP, timeout=timeout)
-        except queue.Full:  # aborted with a full queue: the loop drops items until it sees the flag
-            pass
-        self._thread.join(timeout=timeout)
+        if self._thread is not None and self._thread.is_alive():
+            try:
+                self._q.put_nowait(_STOP)  # wakes a thread waiting on an empty queue
+            except queue.Full:  # a full queue: the thread sees the flag at its next item
+                pass
+            self._thread.join(timeout=timeout)
 
     def _done(self, n: int) -> None:
         with self._lock:

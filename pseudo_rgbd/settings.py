@@ -55,7 +55,7 @@ def preset_path(name: str) -> Path:
 def _preset_layers(preset: str | Path, seen: tuple = ()) -> list[tuple[str, dict]]:
     """[(source, {section: mapping})] from the innermost base to ``preset`` (a name or a YAML path)."""
     text = str(preset)
-    is_path = isinstance(preset, Path) or text.endswith((".yaml", ".yml")) or "/" in text or Path(text).exists()
+    is_path = isinstance(preset, Path) or text.endswith((".yaml", ".yml")) or "/" in text
     path = Path(preset) if is_path else preset_path(text)
     if path.resolve() in seen:
         raise ConfigError(f"{path}: field 'base': presets include each other")
@@ -102,12 +102,8 @@ def load_settings(preset: str | Path = "indoor", overrides=()) -> Settings:
         for s in SECTIONS:
             merged[s].update(secs[s])
     src = " + ".join(sources) or str(preset)
-    slam = SlamConfig.from_dict(merged["slam"], f"{src} slam")
-    loop = LoopConfig.from_dict(merged["loop"], f"{src} loop")
-    dense = DenseConfig.from_dict(merged["dense"], f"{src} dense")
-    viz = VizConfig.from_dict(merged["viz"], f"{src} viz")
-    name = PRESET_ALIASES.get(str(preset), str(preset))
-    return Settings(slam, loop, dense, viz, name)
+    sections = {s: cls.from_dict(merged[s], f"{src} {s}") for s, cls in SECTIONS.items()}
+    return Settings(**sections, preset=PRESET_ALIASES.get(str(preset), str(preset)))
 
 
 def auto_preset(seq, camera) -> tuple[str, str]:

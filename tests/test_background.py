@@ -96,3 +96,21 @@ def test_latest_only_skips_superseded_requests_and_a_bounded_queue_makes_put_wai
     t.join(5)
     w.join(timeout=5)
     assert not t.is_alive() and [b for b in seen[-3:]] == [[0], [1], [2]]
+
+
+def test_abort_with_a_full_bounded_queue_drops_it_and_stops():
+    gate, started = threading.Event(), threading.Event()
+    seen = []
+
+    def handle(items):
+        started.set()
+        gate.wait(5)
+        seen.extend(items)
+
+    w = BackgroundWorker("bounded", handle, maxsize=1)
+    w.put(0)
+    assert started.wait(5)
+    w.put(1)  # the queue is full now
+    threading.Timer(0.2, gate.set).start()
+    w.abort(timeout=5)
+    assert seen == [0] and not w._thread.is_alive()  # 1 was dropped, the thread ended

@@ -38,6 +38,12 @@ class VizConfig:
     @staticmethod
     def from_dict(d: dict | None, source: str = "viz") -> "VizConfig":
         cfg = fill_flat_dataclass(VizConfig, d, source)
+        cfg.validate(source)
+        return cfg
+
+    def validate(self, source: str = "viz") -> None:
+        """ConfigError naming the first key out of its range."""
+        cfg = self
         checks = (("image_scale", 0 < cfg.image_scale <= 1, "a factor in (0, 1]"),
                   ("jpeg_quality", 1 <= cfg.jpeg_quality <= 100, "an integer in [1, 100]"),
                   ("depth_every", cfg.depth_every >= 1, "a positive integer"),
@@ -45,7 +51,6 @@ class VizConfig:
         for key, ok, expected in checks:
             if not ok:
                 raise ConfigError(f"{source}: key '{key}' = {getattr(cfg, key)!r}: expected {expected}")
-        return cfg
 
 
 class RerunLogger:
@@ -74,13 +79,12 @@ class RerunLogger:
         if mode == "connect" and not url:
             raise ConfigError("--rerun connect: expected the viewer's URL in --rerun-url (e.g. rerun+http://127.0.0.1:9876/proxy)")
         cfg = cfg or VizConfig()
-        if not 0 < cfg.image_scale <= 1:
-            raise ConfigError(f"viz image_scale: expected a factor in (0, 1], got {cfg.image_scale}")
+        cfg.validate()
         self.mode = mode
         self.image_scale = float(cfg.image_scale)
         self.jpeg_quality = int(cfg.jpeg_quality)
-        self.depth_every = max(1, int(cfg.depth_every))
-        self.trajectory_every = max(1, int(cfg.trajectory_every))
+        self.depth_every = int(cfg.depth_every)
+        self.trajectory_every = int(cfg.trajectory_every)
         self.path: Path | None = None
         self.url: str | None = None
         self._lock = threading.Lock()
