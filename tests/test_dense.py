@@ -240,3 +240,35 @@ def test_config_from_dict():
         DenseConfig.from_dict({"max_blocks": "many"})
     with pytest.raises(ConfigError, match="worker_nice"):
         DenseConfig.from_dict({"worker_nice": 40})
+
+
+def test_dead_worker_process_is_named_and_does_not_block_the_exit(tmp_path):
+    """A dense child killed mid-run: the next keyframe raises naming the signal, and the interpreter exits at
+    once although large keyframes are still queued for a pipe nobody reads (it hung in the queue's feeder)."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "dead.py"
+    script.write_text(f"""
+import os, signal, sys
+import numpy as np
+sys.path.insert(0, {str(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))!r})
+from pseudo_rgbd.camera import Camera
+from pseudo_rgbd.dense import DenseConfig, DenseWorker
+if __name__ == "__main__":
+    cam = Camera(262.5, 262.5, 159.5, 119.5, 320, 240)
+    w = DenseWorker(DenseConfig(voxel_size=0.02, sdf_trunc=0.08, queue_size=2), cam, mode="process")
+    os.kill(w._runner.pid, signal.SIGKILL)
+    w._runner.join(10)
+    rgb = np.zeros((240, 320, 3), np.uint8)
+    depth = np.ones((240, 320), np.float32)
+    try:
+        for k in range(50):
+            w.add_keyframe(k, rgb, depth, np.eye(4))
+    except RuntimeError as e:
+        print("ERROR", e)
+    w.close()
+""")
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "ERROR dense worker died (signal 9)" in r.stdout

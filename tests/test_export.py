@@ -106,6 +106,11 @@ def test_onnx_model_resizes_and_matches_torch(tiny):
     assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-9)
     # gray image accepted (replicated)
     assert m.predict_depth(img[:, :, 0]).shape == (150, 200)
+    # an image pre-processed once (as a run does for both networks) gives the same outputs, at the image's size
+    a, b = m.prepare(img), m.prepare(img2)
+    assert a.image_size == (200, 150)
+    np.testing.assert_array_equal(m.predict_depth(a), D)
+    np.testing.assert_array_equal(m.predict_pose(a, b), T)
 
 
 def test_model_errors(tiny, tmp_path):

@@ -401,3 +401,6 @@ def test_sevenscenes_constructed(tmp_path):
     assert f.pose_gt[0, 3] == 1.0 and f.timestamp == pytest.approx(1 / 30)
     with pytest.warns(UserWarning, match=r"frame-000002\.pose\.txt: pose has non-finite values"):
         assert seq[2].pose_gt is None
+    seq.read_depth = False  # a run on network depth: the depth PNGs are not decoded
+    assert seq[1].depth is None and seq[1].image.shape == (12, 16, 3) and seq.has_depth()
+    assert not seq.read_depth

@@ -156,6 +156,8 @@ def run(args) -> int:
     depth, motion = _depth_and_motion(args, cfg, model, model_dir)
     out.mkdir(parents=True, exist_ok=True)
     indices = None if live else getattr(seq, "indices", None)  # each selected frame's source index (ground truth)
+    if args.depth == "net":
+        seq.read_depth = False  # the sequence's own depth maps are not used: not decoded
     if args.realtime and not live:
         seq = RealtimeSequence(seq)
     system = System(seq.camera, cfg, depth, motion, total_frames=None if live else len(seq), loop_cfg=loop_cfg,

@@ -240,7 +240,7 @@ class DenseWorker:
                 return
             except queue.Full:
                 if not self._runner.is_alive():
-                    raise RuntimeError(f"dense worker died: {self._error or 'no message'}") from None
+                    raise self._died() from None
 
     def add_keyframe(self, kf_id: int, rgb: np.ndarray, depth: np.ndarray, T_wc: np.ndarray) -> None:
         """Queue a keyframe (rgb (H,W,3) uint8, depth (H,W) float32 metres, T_wc 4x4) for fusion."""
@@ -306,7 +306,7 @@ class DenseWorker:
                         try:  # a reply may have been sent just before exiting
                             r = self._outbox.get(timeout=1.0)
                         except queue.Empty:
-                            raise RuntimeError(f"dense worker died: {self._error or 'no message'}") from None
+                            raise self._died() from None
                     elif t_end is not None and time.monotonic() > t_end:
                         raise TimeoutError("dense worker did not finish in time")
                     else:
@@ -322,6 +322,14 @@ class DenseWorker:
         _, mesh, (xyz, rgb), stats, paths = reply
         return DenseResult(mesh.to_o3d(), _points_o3d(xyz, rgb), stats, {k: Path(v) for k, v in paths.items()})
 
+    def _died(self) -> RuntimeError:
+        """The error for a worker process found dead; what is still queued for it is dropped, so that the
+        queue's feeder thread does not block the interpreter's exit on a pipe nobody reads."""
+        self._inbox.cancel_join_thread()
+        code = self._runner.exitcode
+        how = f"exit code {code}" if code is not None and code >= 0 else f"signal {-code}" if code else "no exit code"
+        return RuntimeError(f"dense worker died ({how}): {_last_line(self._error) if self._error else 'no message'}")
+
     def close(self) -> None:
         """Stop the worker without extracting (idempotent)."""
         if self._done or self.mode == "inline":
@@ -336,9 +344,10 @@ class DenseWorker:
         except queue.Full:
             pass
         self._runner.join(timeout=5)
-        if self.mode == "process" and self._runner.is_alive():
+        if self._runner.is_alive():
             self._runner.terminate()
             self._runner.join(timeout=5)
+        self._inbox.cancel_join_thread()  # the worker is gone: unsent messages must not block the exit
 
     def __enter__(self) -> "DenseWorker":
         return self

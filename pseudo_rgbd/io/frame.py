@@ -70,6 +70,8 @@ class Sequence(ABC):
 
     path: str
     camera: Camera | None = None
+    # False: frames come without their depth map (a run on network depth skips decoding the PNGs)
+    read_depth: bool = True
 
     def __init__(self) -> None:
         self._selection: range | None = None
@@ -99,7 +101,11 @@ class Sequence(ABC):
 
     def has_depth(self) -> bool:
         """Whether the sequence has depth maps (some frames may still lack one)."""
-        return len(self) > 0 and self[0].depth is not None
+        keep, self.read_depth = self.read_depth, True
+        try:
+            return len(self) > 0 and self[0].depth is not None
+        finally:
+            self.read_depth = keep
 
     def __getitem__(self, k: int) -> FrameData:
         return self._load(self.indices[k])

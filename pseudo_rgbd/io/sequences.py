@@ -246,7 +246,8 @@ class SevenScenesSequence(_LazySequence):
         if img is None:
             raise _UnreadableFrame(f"{self.color_files[i]}: frame {i} cannot be read as an image; skipped")
         _check_frame_size(img, self.size, f"{self.color_files[i]} (frame {i})")
-        depth = _read_depth(Path(str(self.prefixes[i]) + ".depth.png"), self.depth_factor, self.size)
+        depth = (_read_depth(Path(str(self.prefixes[i]) + ".depth.png"), self.depth_factor, self.size)
+                 if self.read_depth else None)
         if depth is not None and self.camera is not None:
             depth = self.camera.register_depth(depth)
         return FrameData(index=i, timestamp=self.numbers[i] / SEVENSCENES_FPS, image=img, depth=depth,
@@ -343,7 +344,7 @@ class KittiSequence(_LazySequence):
             raise _UnreadableFrame(f"{self.files[i]}: frame {i} cannot be read as an image; skipped")
         _check_frame_size(img, self.size, f"{self.files[i]} (frame {i})")
         depth = None
-        if self.depth_dir is not None:
+        if self.depth_dir is not None and self.read_depth:
             depth = _read_depth(self.depth_dir / self.files[i].name, KITTI_DEPTH_FACTOR, self.size)
         return FrameData(index=i, timestamp=self._time(i), image=img, depth=depth, pose_gt=self._pose(i))
 
@@ -540,7 +541,7 @@ class TUMSequence(_LazySequence):
         if img is None:
             raise _UnreadableFrame(f"{self.rgb_files[i]}: frame {i} cannot be read as an image; skipped")
         _check_frame_size(img, self.size, f"{self.rgb_files[i]} (frame {i})")
-        df = self.depth_files[i]
+        df = self.depth_files[i] if self.read_depth else None
         depth = None if df is None else _read_depth(df, self.depth_factor, self.size)
         if depth is not None and self.camera is not None:
             depth = self.camera.register_depth(depth)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -44,6 +45,15 @@ def fit_input_size(nominal: tuple[int, int], width: int, height: int) -> tuple[i
         if best_cost is None or cost < best_cost:
             best, best_cost = (w, h), cost
     return best
+
+
+@dataclass(frozen=True)
+class ModelInput:
+    """An image pre-processed for the networks (OnnxModel.prepare): x (1,3,h,w) float32 in [0,1] at the model
+    size, image_size (W, H) of the image it came from (the depth is resized back to it)."""
+
+    x: np.ndarray
+    image_size: tuple[int, int]
 
 
 def euler_pose_to_matrix(vec) -> np.ndarray:
@@ -170,6 +180,15 @@ class OnnxModel:
         return abs((w / h) / (mw / mh) - 1.0)
 
     # ------------------------------------------------------------------ preprocessing
+    def prepare(self, rgb: np.ndarray) -> "ModelInput":
+        """An image pre-processed once for both networks (a frame is the depth network's input and, twice, the
+        pose network's: as the target and as the next frame's source)."""
+        img = np.asarray(rgb)
+        return ModelInput(self.preprocess(img), (int(img.shape[1]), int(img.shape[0])))
+
+    def _tensor(self, img) -> np.ndarray:
+        return img.x if isinstance(img, ModelInput) else self.preprocess(img)
+
     def preprocess(self, rgb: np.ndarray) -> np.ndarray:
         """RGB uint8 (H,W,3) (or (H,W) gray, or float in [0,1]) -> (1,3,h,w) float32 [0,1] at the model size."""
         img = np.asarray(rgb)
@@ -189,25 +208,26 @@ class OnnxModel:
         return np.ascontiguousarray(x.transpose(2, 0, 1)[None])
 
     # ------------------------------------------------------------------ inference
-    def predict_depth(self, rgb: np.ndarray, resize_back: bool = True) -> np.ndarray:
-        """Depth (float32, model units) at the input image size (or at the model size if not resize_back)."""
-        x = self.preprocess(rgb)
+    def predict_depth(self, rgb, resize_back: bool = True) -> np.ndarray:
+        """Depth (float32, model units) at the input image size (or at the model size if not resize_back);
+        rgb: an image or its ModelInput."""
+        x = self._tensor(rgb)
         d = self._depth.run([self._depth_out], {self._depth_in: x})[0][0, 0]
         if resize_back:
-            H, W = np.asarray(rgb).shape[:2]
+            W, H = rgb.image_size if isinstance(rgb, ModelInput) else np.asarray(rgb).shape[1::-1]
             if (W, H) != (d.shape[1], d.shape[0]):
                 d = cv2.resize(d, (W, H), interpolation=cv2.INTER_LINEAR)
         return np.ascontiguousarray(d, dtype=np.float32)
 
-    def predict_pose_vec(self, rgb_t: np.ndarray, rgb_s: np.ndarray) -> np.ndarray:
-        """(6,) float64 [tx,ty,tz,rx,ry,rz] of T_st (t = target, s = source/reference)."""
+    def predict_pose_vec(self, rgb_t, rgb_s) -> np.ndarray:
+        """(6,) float64 [tx,ty,tz,rx,ry,rz] of T_st (t = target, s = source/reference); images or ModelInputs."""
         if self._pose is None:
             raise ModelError(f"model folder {self.model_dir}: has no pose.onnx (depth-only model)")
-        feeds = {self._pose_in[0]: self.preprocess(rgb_t), self._pose_in[1]: self.preprocess(rgb_s)}
+        feeds = {self._pose_in[0]: self._tensor(rgb_t), self._pose_in[1]: self._tensor(rgb_s)}
         vec = self._pose.run([self._pose_out[0]], feeds)[0]
         return np.asarray(vec, dtype=np.float64).reshape(6)
 
-    def predict_pose(self, rgb_t: np.ndarray, rgb_s: np.ndarray) -> np.ndarray:
+    def predict_pose(self, rgb_t, rgb_s) -> np.ndarray:
         """4x4 float64 T_st mapping points of camera t into camera s (T_w_t = T_w_s @ T_st)."""
         return euler_pose_to_matrix(self.predict_pose_vec(rgb_t, rgb_s))
 

@@ -44,8 +44,9 @@ class NetDepth(DepthSource):
         super().__init__(scale)
         self.model = model
 
-    def __call__(self, fd: FrameData, size: tuple[int, int]) -> np.ndarray:
-        d = self.model.predict_depth(fd.image)
+    def __call__(self, fd: FrameData, size: tuple[int, int], net_input=None) -> np.ndarray:
+        """net_input: fd.image already pre-processed (OnnxModel.prepare), else fd.image is."""
+        d = self.model.predict_depth(fd.image if net_input is None else net_input)
         if (d.shape[1], d.shape[0]) != tuple(size):
             d = cv2.resize(d, size, interpolation=cv2.INTER_LINEAR)
         d = np.asarray(d, dtype=np.float32)

@@ -39,7 +39,7 @@ from ..geometry.transforms import inv_T
 from ..io.frame import FrameData, to_gray
 from .ba_worker import BAWorker
 from .config import SlamConfig
-from .depth_source import DepthSource
+from .depth_source import DepthSource, NetDepth
 from .frame import Frame, edge_masked_depth
 from .keyframe import KeyFrame
 from .local_mapping import LocalMapping
@@ -157,6 +157,7 @@ class _Prepared:
     t_depth: float
     t_pose: float
     t_feat: float
+    net_input: object  # the image as the networks take it (OnnxModel.prepare), or the image (no network)
 
 
 class _Raise:
@@ -205,6 +206,10 @@ class System:
         self.K = StereoCamera(self.cam.undistorted(), self.bf)  # keypoints are undistorted into the same K
         self.depth = depth_source
         self.motion = motion or MotionModel("constant_velocity")
+        # the network model whose input each frame is pre-processed for once (depth and pose networks share it)
+        net = depth_source.model if isinstance(depth_source, NetDepth) else (
+            self.motion.model if self.motion.kind == "pose_net" else None)
+        self._net_prepare = getattr(net, "prepare", None)
         self.observers = list(observers or [])
         self.on_result = None  # f(SlamResult) before the observers' on_finish (the caller writes the trajectory)
         self.extractor = OrbExtractor.from_config(cfg)
@@ -234,7 +239,7 @@ class System:
         self.n_refined, self.refine_s = 0, 0.0  # frames re-optimised against the final map (cfg.refine_frames), seconds
         self.timing = {k: 0.0 for k in TIMING_KEYS}
         self.total_frames = total_frames
-        self._prev_img: np.ndarray | None = None
+        self._prev_input = None  # the last processed frame's _Prepared.net_input (process())
         self._t0 = time.perf_counter()
         self._n = 0
         self._finished: SlamResult | None = None
@@ -298,24 +303,27 @@ class System:
                             self.sessions + [self.session_records(session_info)], info)
 
     # -------------------------------------------------------------------------------- per frame
-    def prepare(self, fd: FrameData, prev_image: np.ndarray | None) -> "_Prepared":
+    def prepare(self, fd: FrameData, prev_image) -> "_Prepared":
         """Per-frame work that does not need the map: resize, depth, pose-net motion, ORB features (in a
-        worker thread, beside the networks). Thread-safe with respect to tracking (run() does it frames
-        ahead in a reader thread)."""
+        worker thread, beside the networks). prev_image: the previous frame's net_input (its image, or that
+        pre-processed for the networks). Thread-safe with respect to tracking (run() does it frames ahead in
+        a reader thread)."""
         t_read = fd.t_read if fd.t_read is not None else time.perf_counter()
         img = fd.image
         if img.shape[1] != self.size[0]:
             img = cv2.resize(img, self.size, interpolation=cv2.INTER_AREA)
         feat = self._feat_pool.submit(self._features, img)  # OpenCV and onnxruntime release the GIL: in parallel
         t = time.perf_counter()
-        D = self._checked_depth(fd, self.depth(fd, self.size))
+        x = fd.image if self._net_prepare is None else self._net_prepare(fd.image)
+        D = self._checked_depth(fd, self.depth(fd, self.size, x) if isinstance(self.depth, NetDepth)
+                                else self.depth(fd, self.size))
         D_kp = edge_masked_depth(D, self.cfg.depth_edge_radius, self.cfg.depth_edge_ratio) if D is not None else None
         t_depth = time.perf_counter() - t
         t = time.perf_counter()
-        T_rel = self.motion.relative_net(fd.image, prev_image)
+        T_rel = self.motion.relative_net(x, prev_image)
         t_pose = time.perf_counter() - t
         feats, t_feat = feat.result()
-        return _Prepared(fd, t_read, img, D, D_kp, feats, T_rel, t_depth, t_pose, t_feat)
+        return _Prepared(fd, t_read, img, D, D_kp, feats, T_rel, t_depth, t_pose, t_feat, x)
 
     def _checked_depth(self, fd: FrameData, D: np.ndarray | None) -> np.ndarray | None:
         """Depth with non-finite values set to 0 (invalid); a frame with less than depth_min_valid of its pixels
@@ -337,8 +345,8 @@ class System:
 
     def process(self, fd: FrameData) -> FrameRecord:
         """Track one input frame (prepare + track); returns its record."""
-        prep = self.prepare(fd, self._prev_img)
-        self._prev_img = fd.image
+        prep = self.prepare(fd, self._prev_input)
+        self._prev_input = prep.net_input
         return self.track(prep)
 
     def track(self, prep: "_Prepared") -> FrameRecord:
@@ -466,8 +474,9 @@ class System:
     def _inline(self, sequence):
         prev = None
         for fd in sequence:
-            yield self.prepare(fd, prev)
-            prev = fd.image
+            prep = self.prepare(fd, prev)
+            prev = prep.net_input
+            yield prep
 
     def _reader(self, sequence, q: "queue.Queue", stop: threading.Event, fresh: bool = False) -> None:
         def put(item) -> bool:
@@ -490,9 +499,10 @@ class System:
                 fd = next(frames, None)
                 if fd is None:
                     break
-                if not put(self.prepare(fd, prev)):
+                prep = self.prepare(fd, prev)
+                if not put(prep):
                     return
-                prev = fd.image
+                prev = prep.net_input
             put(_END)
         except BaseException as e:  # includes a KeyboardInterrupt raised by the reader
             put(_Raise(e))
