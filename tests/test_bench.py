@@ -80,3 +80,57 @@ def test_bench_kitti_with_the_generators_exact_depth(tmp_path):
     row = json.loads((out / "report.json").read_text())["rows"][0]
     assert row["frames"] == 120 and row["t_err"] is not None
     assert row["t_err"] < 2.0 and row["ate"] < 1.0  # exact metric depth, 6-DoF alignment (model-free run)
+
+
+FAKE_PEER = """#!/bin/bash
+# a stand-in for ORB-SLAM3's run.sh: records its arguments, writes the ground truth shifted by 1 cm as its trajectory
+while [ $# -gt 0 ]; do case $1 in --out) out=$2; shift;; --path) path=$2; shift;; esac; echo "$1" >> "$ARGS_LOG"; shift; done
+mkdir -p "$out"
+awk '!/^#/ && NF==8 {print}' "$path/groundtruth.txt" > "$out/gt.txt"
+awk '{printf "%s %.9f %s %s %s %s %s %s\\n", $1, $2 + 0.01, $3, $4, $5, $6, $7, $8}' "$out/gt.txt" > "$out/est.txt"
+n=$(wc -l < "$out/gt.txt")
+echo "{\\"frames\\": $n, \\"tracked_ok\\": $n, \\"fps_loop\\": 99.0, \\"paced\\": false}" > "$out/summary.json"
+"""
+
+
+def test_bench_peer_rows_beside_ours_evaluated_the_same_way(tmp_path, monkeypatch):
+    """--peer orbslam3 with a stand-in runner: RGB-D mode for sensor depth on the same frames, its trajectory
+    evaluated by our evaluator (a 1 cm shift: ATE 0.01 m after SE(3) alignment... here exactly the shift, since
+    SE(3) alignment removes it: ATE ~0), its row in report.md and report.json; not run again when finished."""
+    folder = write_tum_folder(synth.generate("room", 300, 320, 240, seed=0).select("0:30"), tmp_path / "room",
+                              progress=False)
+    script = tmp_path / "run.sh"
+    script.write_text(FAKE_PEER)
+    log = tmp_path / "args.log"
+    monkeypatch.setenv("PSEUDO_RGBD_ORBSLAM3", str(script))
+    monkeypatch.setenv("ARGS_LOG", str(log))
+    out = tmp_path / "bench"
+    args = ["bench", "tum", "--root", str(folder), "--depth", "sensor", "--frames", "0:30:2", "--peer", "orbslam3",
+            "--out", str(out)]
+    assert main(args) == 0
+    passed = log.read_text().split()
+    assert passed[passed.index("--mode") + 1] == "rgbd" and passed[passed.index("--frames") + 1] == "0:30:2"
+    rep = json.loads((out / "report.json").read_text())
+    peer = rep["peer"]["rows"][0]
+    assert peer["method"] == "ORB-SLAM3 RGB-D" and peer["align"] == "se3" and peer["tracked"] == peer["frames"]
+    from pseudo_rgbd.io.trajectory import read_tum
+    again = ate(read_tum(out / "peer" / "room" / "gt.txt"), read_tum(out / "peer" / "room" / "est.txt"),
+                align="se3")
+    assert peer["ate"] == pytest.approx(again["rmse"], rel=1e-9) and peer["ate"] < 1e-6  # the shift is aligned away
+    assert peer["fps"] == 99.0 and rep["peer"]["mean"]["fps"] == 99.0
+    assert "| room ORB-SLAM3 RGB-D |" in (out / "report.md").read_text()
+    log.unlink()
+    assert main(args) == 0 and not log.exists()  # finished with the same command: not run again
+
+
+def test_bench_peer_not_installed_is_a_note(tmp_path, monkeypatch):
+    folder = write_tum_folder(synth.generate("room", 300, 320, 240, seed=0).select("0:20"), tmp_path / "room",
+                              progress=False)
+    monkeypatch.delenv("PSEUDO_RGBD_ORBSLAM3", raising=False)
+    monkeypatch.setenv("PSEUDO_RGBD_DATA", str(tmp_path / "nodata"))  # no peers/ beside it
+    out = tmp_path / "bench"
+    assert main(["bench", "tum", "--root", str(folder), "--depth", "sensor", "--peer", "orbslam3",
+                 "--out", str(out)]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["peer"]["rows"] == [] and "not installed" in rep["peer"]["note"]
+    assert "ORB-SLAM3: not installed" in (out / "report.md").read_text()

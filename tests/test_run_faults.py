@@ -227,7 +227,7 @@ def tiny_disk(tmp_path):
     try:
         yield d
     finally:
-        subprocess.run(["umount", str(d)], check=False)
+        subprocess.run(["umount", "-l", str(d)], check=False)  # lazy: a file still open in it must not keep it
 
 
 def test_a_full_disk_is_one_line_and_what_was_written_stays_valid(small_room, tiny_disk, capsys):
@@ -241,6 +241,10 @@ def test_a_full_disk_is_one_line_and_what_was_written_stays_valid(small_room, ti
     assert not list(out.glob("*.tmp"))  # no half-written file left behind
     ply = out / "map_points.ply"
     assert not ply.exists() or ply.read_text().startswith("ply")
+    # the observers still finished: no file of the run is left open (the pose journal was, keeping the disk busy)
+    open_files = [os.readlink(f"/proc/self/fd/{fd}") for fd in os.listdir("/proc/self/fd")
+                  if os.path.exists(f"/proc/self/fd/{fd}")]
+    assert not [f for f in open_files if str(tiny_disk) in f]
 
 
 def test_a_tum_folder_with_colour_frames_without_a_depth_partner_runs_to_the_end(tmp_path, capsys):

@@ -11,6 +11,11 @@ is the network's, 6-DoF for sensor depth). Published numbers sit beside it where
 of kitti-odom-eval's example (the shared data README) and the thesis' Table 3.4 (09, 10), and the published
 ORB-SLAM2 stereo / DF-VO trajectories evaluated on the same frames. tum / 7scenes: folders with ground truth;
 ATE (Sim(3) for pseudo-RGBD, SE(3) for sensor depth) and RPE from `eval ate`.
+
+--peer orbslam3 also runs ORB-SLAM3 on the same frames (RGB-D beside sensor depth, monocular beside pseudo-RGBD,
+paced to the frame rate as its example programs are) when its runner is installed: $PSEUDO_RGBD_ORBSLAM3, else
+peers/orbslam3/run.sh beside the data folder (../shared/peers in the project's layout). It is a separate program,
+never a dependency; its trajectory is evaluated here exactly as ours, and its rows sit beside ours.
 """
 
 from __future__ import annotations
@@ -28,6 +33,8 @@ import numpy as np
 from ..errors import ConfigError, SequenceError
 
 SUITES = ("kitti", "tum", "7scenes")
+PEERS = ("orbslam3",)
+PEER_ENV = "PSEUDO_RGBD_ORBSLAM3"  # path of the peer's run.sh
 # published KITTI odometry numbers, unchanged: (method, t_err %, r_err deg/100 m, ATE m, source)
 PUBLISHED_KITTI = {
     "09": [("kitti-odom-eval example, 7-DoF", 2.884112511407129, 0.24905618674615418, 8.38661922878607,
@@ -64,6 +71,11 @@ def register(subparsers) -> None:
     p.add_argument("--force", action="store_true", help="run finished sequences again")
     p.add_argument("--dense", action="store_true", help="also build the dense map (default --no-dense)")
     p.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", help="config overrides passed to run")
+    p.add_argument("--peer", choices=PEERS, default=None,
+                   help="also run this peer on the same frames when it is installed (see the description)")
+    p.add_argument("--peer-unpaced", action="store_true",
+                   help="feed the monocular peer frames as fast as it takes them (its frame rate; it may lose "
+                        "tracking on 2 cores) instead of at the sequence's rate")
     p.set_defaults(func=bench)
 
 
@@ -146,25 +158,35 @@ def _run(args, item: Item, out: Path, cores: int) -> bool:
     return rc == 0
 
 
-def _kitti_row(args, item: Item, out: Path) -> dict:
+def _kitti_metrics(item: Item, traj: Path, res_path: Path, align: str) -> tuple[dict, np.ndarray]:
+    """t_err, r_err, ATE, RPE of a TUM trajectory (KITTI times as stamps) against the sequence's poses; writes it
+    as indexed KITTI results to res_path. Returns (metrics, the frame index of each pose)."""
     from ..eval.kitti_odometry import evaluate_kitti
     from ..io.trajectory import Trajectory, read_kitti, read_tum, write_kitti
 
-    run_dir = out / "runs" / item.name
-    est = read_tum(run_dir / "trajectory.tum")
+    est = read_tum(traj)
     times = np.loadtxt(item.input / "times.txt", ndmin=1)
     idx = np.searchsorted(times, est.stamps)
     idx = np.clip(idx, 0, len(times) - 1)
     near = np.where(np.abs(times[np.maximum(idx - 1, 0)] - est.stamps) < np.abs(times[idx] - est.stamps),
                     np.maximum(idx - 1, 0), idx)
     if np.abs(times[near] - est.stamps).max() > 1e-6:
-        raise SequenceError(f"{run_dir / 'trajectory.tum'}: stamps not in {item.input / 'times.txt'}")
-    res_path = out / "results" / f"{item.name}.txt"
+        raise SequenceError(f"{traj}: stamps not in {item.input / 'times.txt'}")
+    res_path.parent.mkdir(parents=True, exist_ok=True)
     write_kitti(res_path, Trajectory(near.astype(np.float64), est.poses), indexed=True)
+    r = evaluate_kitti(read_kitti(item.gt), read_kitti(res_path), align=align)
+    return {**r.to_dict(), "results": str(res_path)}, near
+
+
+def _kitti_row(args, item: Item, out: Path) -> dict:
+    from ..eval.kitti_odometry import evaluate_kitti
+    from ..io.trajectory import read_kitti
+
     align = "6dof" if args.depth == "sensor" else "7dof"
+    metrics, near = _kitti_metrics(item, out / "runs" / item.name / "trajectory.tum",
+                                   out / "results" / f"{item.name}.txt", align)
     gt = read_kitti(item.gt)
-    r = evaluate_kitti(gt, read_kitti(res_path), align=align)
-    row = {"name": item.name, "align": align, **r.to_dict(), "results": str(res_path)}
+    row = {"name": item.name, "align": align, **metrics}
     published: list[dict] = []
     row["published"] = published
     if len(gt) != KITTI_FRAMES.get(item.name):
@@ -188,20 +210,111 @@ def _kitti_row(args, item: Item, out: Path) -> dict:
     return row
 
 
-def _folder_row(args, item: Item, out: Path) -> dict:
+def _folder_metrics(ref_path: Path, est_path: Path, align: str) -> dict:
     from ..eval.ate import ate, rpe
     from ..io.trajectory import read_tum
 
+    ref, est = read_tum(ref_path), read_tum(est_path)
+    a = ate(ref, est, align=align)
+    r = rpe(ref, est, align=align)
+    return {"ate": a["rmse"], "ate_pairs": a["pairs"], "scale": a["scale"], "rpe_trans": r["trans"]["rmse"],
+            "rpe_rot": r["rot"]["rmse"]}
+
+
+def _folder_row(args, item: Item, out: Path) -> dict:
     run_dir = out / "runs" / item.name
     gt_path = run_dir / "groundtruth.tum"
     if not gt_path.is_file():
         raise SequenceError(f"{item.input}: no ground truth (the run wrote no groundtruth.tum)")
-    ref, est = read_tum(gt_path), read_tum(run_dir / "trajectory.tum")
     align = "se3" if args.depth == "sensor" else "sim3"
-    a = ate(ref, est, align=align)
-    r = rpe(ref, est, align=align)
-    return {"name": item.name, "align": align, "ate": a["rmse"], "ate_pairs": a["pairs"], "scale": a["scale"],
-            "rpe_trans": r["trans"]["rmse"], "rpe_rot": r["rot"]["rmse"]}
+    return {"name": item.name, "align": align, **_folder_metrics(gt_path, run_dir / "trajectory.tum", align)}
+
+
+# ----------------------------------------------------------------------------- the peer (ORB-SLAM3)
+def peer_script() -> Path | None:
+    """The ORB-SLAM3 runner: $PSEUDO_RGBD_ORBSLAM3, else peers/orbslam3/run.sh beside the data folder; None when
+    neither exists."""
+    from ..paths import data_dir
+
+    env = os.environ.get(PEER_ENV)
+    if env:
+        if not Path(env).is_file():
+            raise ConfigError(f"${PEER_ENV}={env}: expected the path of ORB-SLAM3's run.sh")
+        return Path(env)
+    f = data_dir().parent / "peers" / "orbslam3" / "run.sh"
+    return f if f.is_file() else None
+
+
+def _peer_mode(args) -> str:
+    return "rgbd" if args.depth == "sensor" else "mono"
+
+
+def _peer_command(args, item: Item, peer_dir: Path) -> list[str]:
+    mode = _peer_mode(args)
+    cmd = ["--mode", mode, "--out", str(peer_dir)]
+    if args.suite == "kitti":
+        cmd += ["--dataset", "kitti", "--path", str(item.input.parent.parent), "--seq", item.name]
+    else:
+        cmd += ["--dataset", args.suite, "--path", str(item.input)]
+    if args.frames:
+        cmd += ["--frames", args.frames]
+    if args.calib:
+        cmd += ["--calib", str(args.calib)]
+    elif args.suite == "7scenes":  # the peer's own default focal length is not the sequence's: pass ours
+        from ..io.sequences import open_sequence
+
+        cmd += ["--fx", f"{open_sequence(item.input).camera.fx:.6g}"]
+    if mode == "mono" and not args.peer_unpaced:
+        cmd.append("--paced")  # free-running monocular ORB-SLAM3 loses tracking on 2 cores (its README)
+    return cmd
+
+
+def _run_peer(args, item: Item, out: Path, script: Path) -> bool:
+    """Run the peer on one sequence unless it finished with the same command; True if it wrote a trajectory."""
+    peer_dir = out / "peer" / item.name
+    cmd = _peer_command(args, item, peer_dir)
+    mark = peer_dir / "bench.json"
+    if not args.force and mark.is_file():
+        done = json.loads(mark.read_text())
+        if done.get("command") == cmd and (peer_dir / "est.txt").is_file():
+            return True
+    peer_dir.mkdir(parents=True, exist_ok=True)
+    mark.unlink(missing_ok=True)
+    print(f"[bench] {item.name}: ORB-SLAM3 {' '.join(cmd)}", file=sys.stderr, flush=True)
+    with open(peer_dir / "peer.log", "w") as log:
+        rc = subprocess.call(["bash", str(script), *cmd], stdout=log, stderr=subprocess.STDOUT)
+    if rc == 130 or rc < 0:
+        raise KeyboardInterrupt
+    ok = rc == 0 and (peer_dir / "est.txt").is_file() and (peer_dir / "summary.json").is_file()
+    mark.write_text(json.dumps({"command": cmd, "rc": rc}, indent=2) + "\n")
+    if not ok:
+        print(f"[bench] {item.name}: ORB-SLAM3 failed (exit {rc}; see {peer_dir / 'peer.log'})", file=sys.stderr)
+    return ok
+
+
+def _peer_row(args, item: Item, out: Path) -> dict:
+    """The peer's run of one sequence, evaluated as ours (same evaluator, alignment and reference)."""
+    peer_dir = out / "peer" / item.name
+    summary = json.loads((peer_dir / "summary.json").read_text())
+    mode = _peer_mode(args)
+    if args.suite == "kitti":
+        align = "6dof" if mode == "rgbd" else "7dof"
+        metrics, _ = _kitti_metrics(item, peer_dir / "est.txt", out / "peer" / "results" / f"{item.name}.txt",
+                                    align)
+    else:
+        align = "se3" if mode == "rgbd" else "sim3"
+        metrics = _folder_metrics(peer_dir / "gt.txt", peer_dir / "est.txt", align)
+    row = {"name": item.name, "method": f"ORB-SLAM3 {'RGB-D' if mode == 'rgbd' else 'monocular'}", "align": align,
+           **metrics, "frames": summary.get("frames"), "tracked": summary.get("tracked_ok"),
+           "fps": summary.get("fps_loop"), "paced": bool(summary.get("paced")), "maps": 1}
+    ape = peer_dir / "ape.json"
+    if ape.is_file():  # a monocular run that re-initialised: its maps, and the largest alone (the peer's evo)
+        a = json.loads(ape.read_text())
+        row["maps"] = int(a.get("segments", 1))
+        if row["maps"] > 1 and isinstance(a.get("est_largest_seg"), dict):
+            row["ate_largest_map"] = a["est_largest_seg"].get("rmse")
+            row["largest_map_frames"] = a["est_largest_seg"].get("pairs")
+    return row
 
 
 def _row(args, item: Item, out: Path) -> dict:
@@ -217,13 +330,19 @@ def _fmt(v, nd=3) -> str:
     return "–" if v is None else f"{v:.{nd}f}"
 
 
-def _report(args, rows: list[dict], failed: list[str], out: Path, cores: int) -> None:
+def _mean(rows: list[dict], keys) -> dict:
+    return {k: float(np.mean([r[k] for r in rows if r.get(k) is not None]))
+            for k in keys if any(r.get(k) is not None for r in rows)}
+
+
+def _report(args, rows: list[dict], failed: list[str], out: Path, cores: int, peer: dict | None = None) -> None:
     kitti = args.suite == "kitti"
     keys = ("t_err", "r_err", "ate", "rpe_trans", "rpe_rot", "fps") if kitti else ("ate", "rpe_trans", "rpe_rot", "fps")
-    mean = {k: float(np.mean([r[k] for r in rows if r.get(k) is not None]))
-            for k in keys if any(r.get(k) is not None for r in rows)}
+    mean = _mean(rows, keys)
     doc = {"suite": args.suite, "depth": args.depth, "model": args.model, "frames": args.frames, "jobs": args.jobs,
            "cores_per_run": cores, "rows": rows, "mean": mean, "failed": failed}
+    if peer is not None:
+        doc["peer"] = {**peer, "mean": _mean(peer["rows"], keys)}
     (out / "report.json").write_text(json.dumps(doc, indent=2) + "\n")
     head = {"t_err": "t_err (%)", "r_err": "r_err (°/100 m)", "ate": "ATE (m)", "rpe_trans": "RPE (m)",
             "rpe_rot": "RPE (°)", "fps": "frames/s"}
@@ -239,13 +358,46 @@ def _report(args, rows: list[dict], failed: list[str], out: Path, cores: int) ->
         for p in r.get("published", []):
             lines.append(f"| {r['name']} {p['method']} ({p['source']}) | {p['frames']} | {_fmt(p['t_err'])} | "
                          f"{_fmt(p['r_err'])} | {_fmt(p['ate'])} | | | |")
+        for p in (peer or {}).get("rows", []):
+            if p["name"] == r["name"]:
+                maps = ""
+                if p.get("maps", 1) > 1:
+                    maps = (f", {p['maps']} maps (the largest: {p.get('largest_map_frames')} frames, ATE "
+                            f"{_fmt(p.get('ate_largest_map'))})")
+                lines.append(f"| {r['name']} {p['method']}{', paced' if p['paced'] else ''} | "
+                             f"{p['tracked']}/{p['frames']}{maps} | " + " | ".join(
+                                 _fmt(p.get(k), 1 if k == "fps" else 3) for k in keys) + " |")
     if rows:
         lines.append("| **mean** | | " + " | ".join(_fmt(mean.get(k), 1 if k == "fps" else 3) for k in keys) + " |")
+    if peer is not None and peer["rows"]:
+        pm = doc["peer"]["mean"]
+        lines.append("| **ORB-SLAM3 mean** | | " + " | ".join(_fmt(pm.get(k), 1 if k == "fps" else 3)
+                                                          for k in keys) + " |")
+    if peer is not None and peer.get("note"):
+        lines += ["", f"ORB-SLAM3: {peer['note']}"]
     if kitti and any(r.get("segments") == 0 for r in rows):
         lines += ["", "t_err / r_err: – where a sequence has no complete 100–800 m segment."]
     if failed:
         lines += ["", f"Failed runs (see OUT/runs/NAME/run.log): {', '.join(failed)}."]
     (out / "report.md").write_text("\n".join(lines) + "\n")
+
+
+def _peers(args, items: list[Item], out: Path) -> dict:
+    """Run the peer on every sequence, one at a time after ours (each alone on the machine, as ours with --jobs 1)."""
+    script = peer_script()
+    if script is None:
+        note = (f"not installed (set ${PEER_ENV} to its run.sh); no ORB-SLAM3 rows")
+        print(f"[bench] ORB-SLAM3 {note}", file=sys.stderr)
+        return {"method": "orbslam3", "rows": [], "note": note}
+    rows, failed = [], []
+    try:
+        for it in items:
+            (rows if _run_peer(args, it, out, script) else failed).append(it)
+    except KeyboardInterrupt:
+        print("[bench] interrupted: reporting ORB-SLAM3's finished sequences", file=sys.stderr)
+    note = f"{script}; failed on {', '.join(i.name for i in failed)}" if failed else str(script)
+    return {"method": "orbslam3", "script": str(script), "rows": [_peer_row(args, it, out) for it in rows],
+            "failed": [i.name for i in failed], "note": note}
 
 
 def bench(args) -> int:
@@ -263,9 +415,12 @@ def bench(args) -> int:
                 ok[item.name] = done
     except KeyboardInterrupt:
         print("[bench] interrupted: reporting the finished sequences", file=sys.stderr)
+    peer = None
+    if args.peer and len(ok) == len(items):
+        peer = _peers(args, items, out)
     rows = [_row(args, it, out) for it in items if ok.get(it.name)]
     failed = [n for n, d in ok.items() if not d]
-    _report(args, rows, failed, out, cores)
+    _report(args, rows, failed, out, cores, peer)
     print((out / "report.md").read_text())
     print(f"wrote {out / 'report.md'} and {out / 'report.json'}")
     if len(ok) < len(items):

@@ -612,14 +612,20 @@ class System:
         for name, err in self._worker_errors():  # also those raised after the last frame
             if error is None or error.__cause__ is not err:
                 errors.append(f"{name} failed: {error_line(err)}")
+        failed = None
         if self.on_result is not None:
-            self.on_result(res)
+            try:
+                self.on_result(res)
+            except Exception as e:  # e.g. a full disk: the observers still finish (and close their files)
+                failed = e
         for o in self.observers:
             if hasattr(o, "on_finish"):
                 try:
                     o.on_finish(res)
                 except Exception as e:  # a viewer or map failure must not lose the trajectory
                     errors.append(f"{_observer_name(o)} failed at the end: {error_line(e)}")
+        if failed is not None:
+            raise failed
         return res
 
 
