@@ -119,6 +119,9 @@ def test_bench_peer_rows_beside_ours_evaluated_the_same_way(tmp_path, monkeypatc
     assert peer["ate"] == pytest.approx(again["rmse"], rel=1e-9) and peer["ate"] < 1e-6  # the shift is aligned away
     assert peer["fps"] == 99.0 and rep["peer"]["mean"]["fps"] == 99.0
     assert "| room ORB-SLAM3 RGB-D |" in (out / "report.md").read_text()
+    import cv2
+    plot = cv2.imread(rep["rows"][0]["plot"])  # the top view: ground truth, ours and the peer's
+    assert plot is not None and plot.shape == (800, 800, 3) and "_xyz" not in peer
     log.unlink()
     assert main(args) == 0 and not log.exists()  # finished with the same command: not run again
 

@@ -175,7 +175,7 @@ def _kitti_metrics(item: Item, traj: Path, res_path: Path, align: str) -> tuple[
     res_path.parent.mkdir(parents=True, exist_ok=True)
     write_kitti(res_path, Trajectory(near.astype(np.float64), est.poses), indexed=True)
     r = evaluate_kitti(read_kitti(item.gt), read_kitti(res_path), align=align)
-    return {**r.to_dict(), "results": str(res_path)}, near
+    return {**r.to_dict(), "results": str(res_path), "_xyz": (r.gt.positions, r.est.positions)}, near
 
 
 def _kitti_row(args, item: Item, out: Path) -> dict:
@@ -218,7 +218,7 @@ def _folder_metrics(ref_path: Path, est_path: Path, align: str) -> dict:
     a = ate(ref, est, align=align)
     r = rpe(ref, est, align=align)
     return {"ate": a["rmse"], "ate_pairs": a["pairs"], "scale": a["scale"], "rpe_trans": r["trans"]["rmse"],
-            "rpe_rot": r["rot"]["rmse"]}
+            "rpe_rot": r["rot"]["rmse"], "_xyz": (a["ref"].positions, a["est_aligned"].positions)}
 
 
 def _folder_row(args, item: Item, out: Path) -> dict:
@@ -326,6 +326,25 @@ def _row(args, item: Item, out: Path) -> dict:
     return row
 
 
+def _plot(args, row: dict, peer_row: dict | None, out: Path) -> None:
+    """OUT/plots/NAME.png: top view of the ground truth, our aligned trajectory and the peer's (KITTI: x-z;
+    folders: the ground truth's two largest extents); the row gets its path. Pops the rows' positions."""
+    from ..eval.plot import save_top_view
+
+    gt, est = row.pop("_xyz")
+    curves = [("Ground truth", gt), (f"pseudo-rgbd ({args.depth})", est)]
+    if peer_row is not None:
+        curves.append((peer_row["method"], peer_row.pop("_xyz")[1]))
+    if args.suite == "kitti":
+        axes = (0, 2)
+    else:
+        axes = tuple(sorted(np.argsort(-np.ptp(gt, axis=0))[:2].tolist())) if len(gt) else (0, 1)
+    path = out / "plots" / f"{row['name']}.png"
+    save_top_view(path, [(label, np.asarray(p)[:, list(axes)]) for label, p in curves],
+                  title=f"{row['name']}: ATE {_fmt(row.get('ate'))} m", axes=("xyz"[axes[0]], "xyz"[axes[1]]))
+    row["plot"] = str(path)
+
+
 def _fmt(v, nd=3) -> str:
     return "–" if v is None else f"{v:.{nd}f}"
 
@@ -349,7 +368,8 @@ def _report(args, rows: list[dict], failed: list[str], out: Path, cores: int, pe
     net = args.depth == "net"
     alignment = ("7-DoF" if net else "6-DoF") if kitti else ("Sim(3)" if net else "SE(3)")
     lines = [f"# bench {args.suite} (depth {args.depth}, {alignment} alignment)", "",
-             f"{len(rows)} sequences, {args.jobs} at a time, {cores} core(s) each; frames {args.frames or 'all'}.", "",
+             f"{len(rows)} sequences, {args.jobs} at a time, {cores} core(s) each; frames {args.frames or 'all'}; "
+             "top views in plots/NAME.png.", "",
              "| sequence | tracked | " + " | ".join(head[k] for k in keys) + " |",
              "|---|---|" + "---|" * len(keys)]
     for r in rows:
@@ -419,6 +439,11 @@ def bench(args) -> int:
     if args.peer and len(ok) == len(items):
         peer = _peers(args, items, out)
     rows = [_row(args, it, out) for it in items if ok.get(it.name)]
+    by_name = {r["name"]: r for r in (peer or {}).get("rows", [])}
+    for r in rows:
+        _plot(args, r, by_name.get(r["name"]), out)
+    for r in by_name.values():
+        r.pop("_xyz", None)
     failed = [n for n, d in ok.items() if not d]
     _report(args, rows, failed, out, cores, peer)
     print((out / "report.md").read_text())

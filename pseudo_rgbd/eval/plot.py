@@ -70,6 +70,9 @@ def render_top_view(curves: list[tuple[str, np.ndarray]], title: str = "", size:
     cv2.putText(img, f"{axes[1]} (m)", (5, margin_t - 10), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
 
     # curves, start marker, legend
+    # the legend's text ends at the plot's right edge, however long the longest label
+    text_w = max([cv2.getTextSize(label, font, 0.5, 1)[0][0] for label, _ in curves] or [0])
+    x0 = margin_l + plot_px - 10 - text_w - 38
     for k, ((label, _), p) in enumerate(zip(curves, pts_all)):
         color = COLORS[k % len(COLORS)]
         if len(p):
@@ -77,8 +80,8 @@ def render_top_view(curves: list[tuple[str, np.ndarray]], title: str = "", size:
             cv2.polylines(img, [px.reshape(-1, 1, 2)], False, color, 2, cv2.LINE_AA, shift=4)
             cv2.circle(img, tuple(int(c) for c in np.round(to_px(p[:1])[0])), 5, color, -1, cv2.LINE_AA)
         ly = margin_t + 20 + 20 * k
-        cv2.line(img, (margin_l + plot_px - 150, ly - 4), (margin_l + plot_px - 120, ly - 4), color, 2, cv2.LINE_AA)
-        cv2.putText(img, label, (margin_l + plot_px - 112, ly), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.line(img, (x0, ly - 4), (x0 + 30, ly - 4), color, 2, cv2.LINE_AA)
+        cv2.putText(img, label, (x0 + 38, ly), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     if title:
         cv2.putText(img, title, (margin_l, 30), font, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
     return img
