@@ -133,25 +133,39 @@ def _run_command(args, item: Item, run_dir: Path) -> list[str]:
     return cmd
 
 
+def _finished(args, folder: Path, cmd: list[str], output: str) -> bool:
+    """Whether folder/bench.json says cmd finished there (exit 0) and folder/output exists (not with --force);
+    otherwise the folder is made ready for a new start (its old mark removed)."""
+    mark = folder / "bench.json"
+    if not args.force and mark.is_file():
+        done = json.loads(mark.read_text())
+        if done.get("command") == cmd and done.get("rc") == 0 and (folder / output).is_file():
+            return True
+    folder.mkdir(parents=True, exist_ok=True)
+    mark.unlink(missing_ok=True)
+    return False
+
+
+def _call(argv: list[str], folder: Path, log_name: str, cmd: list[str], env: dict | None = None, **mark) -> int:
+    """Run argv with its output in folder/log_name, then mark folder/bench.json with cmd, the exit code and
+    ``mark``; a Ctrl-C of the child interrupts the bench. Returns the exit code."""
+    with open(folder / log_name, "w") as log:
+        rc = subprocess.call(argv, stdout=log, stderr=subprocess.STDOUT, env=env)
+    if rc == 130 or rc < 0:
+        raise KeyboardInterrupt
+    (folder / "bench.json").write_text(json.dumps({"command": cmd, "rc": rc, **mark}, indent=2) + "\n")
+    return rc
+
+
 def _run(args, item: Item, out: Path, cores: int) -> bool:
     """Run one sequence unless it finished with the same command; True if its outputs are complete."""
     run_dir = out / "runs" / item.name
     cmd = _run_command(args, item, run_dir)
-    mark = run_dir / "bench.json"
-    if not args.force and mark.is_file():
-        done = json.loads(mark.read_text())
-        if done.get("command") == cmd and done.get("rc") == 0 and (run_dir / "trajectory.tum").is_file():
-            return True
-    run_dir.mkdir(parents=True, exist_ok=True)
-    mark.unlink(missing_ok=True)
-    env = dict(os.environ, OMP_NUM_THREADS=str(cores))
+    if _finished(args, run_dir, cmd, "trajectory.tum"):
+        return True
     print(f"[bench] {item.name}: pseudo-rgbd {' '.join(cmd)}", file=sys.stderr, flush=True)
-    with open(run_dir / "run.log", "w") as log:
-        rc = subprocess.call([sys.executable, "-m", "pseudo_rgbd", *cmd], stdout=log, stderr=subprocess.STDOUT,
-                             env=env)
-    if rc == 130 or rc < 0:
-        raise KeyboardInterrupt
-    mark.write_text(json.dumps({"command": cmd, "rc": rc, "cores": cores}, indent=2) + "\n")
+    rc = _call([sys.executable, "-m", "pseudo_rgbd", *cmd], run_dir, "run.log", cmd,
+               dict(os.environ, OMP_NUM_THREADS=str(cores)), cores=cores)
     if rc != 0:
         tail = (run_dir / "run.log").read_text().strip().splitlines()[-1:] or ["no output"]
         print(f"[bench] {item.name}: run failed (exit {rc}): {tail[0]}", file=sys.stderr)
@@ -273,20 +287,11 @@ def _run_peer(args, item: Item, out: Path, script: Path) -> bool:
     """Run the peer on one sequence unless it finished with the same command; True if it wrote a trajectory."""
     peer_dir = out / "peer" / item.name
     cmd = _peer_command(args, item, peer_dir)
-    mark = peer_dir / "bench.json"
-    if not args.force and mark.is_file():
-        done = json.loads(mark.read_text())
-        if done.get("command") == cmd and (peer_dir / "est.txt").is_file():
-            return True
-    peer_dir.mkdir(parents=True, exist_ok=True)
-    mark.unlink(missing_ok=True)
+    if _finished(args, peer_dir, cmd, "est.txt"):
+        return True
     print(f"[bench] {item.name}: ORB-SLAM3 {' '.join(cmd)}", file=sys.stderr, flush=True)
-    with open(peer_dir / "peer.log", "w") as log:
-        rc = subprocess.call(["bash", str(script), *cmd], stdout=log, stderr=subprocess.STDOUT)
-    if rc == 130 or rc < 0:
-        raise KeyboardInterrupt
+    rc = _call(["bash", str(script), *cmd], peer_dir, "peer.log", cmd)
     ok = rc == 0 and (peer_dir / "est.txt").is_file() and (peer_dir / "summary.json").is_file()
-    mark.write_text(json.dumps({"command": cmd, "rc": rc}, indent=2) + "\n")
     if not ok:
         print(f"[bench] {item.name}: ORB-SLAM3 failed (exit {rc}; see {peer_dir / 'peer.log'})", file=sys.stderr)
     return ok
