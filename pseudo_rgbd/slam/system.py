@@ -206,10 +206,11 @@ class System:
         self.K = StereoCamera(self.cam.undistorted(), self.bf)  # keypoints are undistorted into the same K
         self.depth = depth_source
         self.motion = motion or MotionModel("constant_velocity")
-        # the network model whose input each frame is pre-processed for once (depth and pose networks share it)
-        net = depth_source.model if isinstance(depth_source, NetDepth) else (
-            self.motion.model if self.motion.kind == "pose_net" else None)
-        self._net_prepare = getattr(net, "prepare", None)
+        # the network model whose input each frame is pre-processed for once (depth and pose networks of one
+        # model share it; two different models each pre-process their own)
+        nets = {id(m): m for m in (depth_source.model if isinstance(depth_source, NetDepth) else None,
+                                   self.motion.model if self.motion.kind == "pose_net" else None) if m is not None}
+        self._net_prepare = getattr(next(iter(nets.values())), "prepare", None) if len(nets) == 1 else None
         self.observers = list(observers or [])
         self.on_result = None  # f(SlamResult) before the observers' on_finish (the caller writes the trajectory)
         self.extractor = OrbExtractor.from_config(cfg)
