@@ -438,8 +438,9 @@ def refine_two_view(T_cand_cur: np.ndarray, X_cur: np.ndarray, X_cand: np.ndarra
 def verify_epipolar(cur: KeyframeFeatures, cand: KeyframeFeatures, ia: np.ndarray, ib: np.ndarray,
                     K: np.ndarray, image_size: tuple[int, int], params: VerifyParams) -> VerifyResult:
     """Depth-free classification, depth-weak pose for the matches ia -> ib (both with 3D), in the
-    stages of the 3D-3D path: inliers of an essential-matrix RANSAC (cv2.findEssentialMat with OpenCV's USAC,
-    epipolar_th_px; plain cv2.RANSAC cost 10x the time with fewer inliers at low inlier ratios) in front of both cameras, at least min_ransac_inliers distinct; T_cand_cur by PnP
+    stages of the 3D-3D path: inliers of an essential-matrix RANSAC (cv2.findEssentialMat with cv2.RANSAC; OpenCV's
+    USAC is 10x faster but made the loops of 7-Scenes with a model that never saw it worse: 6 runs each, see
+    docs/RESULTS.md; epipolar_th_px) in front of both cameras, at least min_ransac_inliers distinct; T_cand_cur by PnP
     (SQPnP + robust reprojection refinement) of the candidate's points, then the two-view BA
     (refine_two_view); guided search by projection (no depth test: the depths disagree); the two-view
     BA again on all pairs; accepted with at least min_inliers distinct BA inliers. The essential
@@ -454,7 +455,7 @@ def verify_epipolar(cur: KeyframeFeatures, cand: KeyframeFeatures, ia: np.ndarra
         return fail("epipolar")
     uc, uk = np.ascontiguousarray(cur.uv[ia], np.float64), np.ascontiguousarray(cand.uv[ib], np.float64)
     try:  # the five-point solver raises on degenerate samples, e.g. identical pixels (no motion at all)
-        E, mask = cv2.findEssentialMat(uc, uk, K, cv2.USAC_DEFAULT, 0.999, p.epipolar_th_px)
+        E, mask = cv2.findEssentialMat(uc, uk, K, cv2.RANSAC, 0.999, p.epipolar_th_px)
     except cv2.error:
         return fail("epipolar")
     if E is None or E.shape[0] < 3:
