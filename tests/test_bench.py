@@ -137,3 +137,18 @@ def test_bench_peer_not_installed_is_a_note(tmp_path, monkeypatch):
     rep = json.loads((out / "report.json").read_text())
     assert rep["peer"]["rows"] == [] and "not installed" in rep["peer"]["note"]
     assert "ORB-SLAM3: not installed" in (out / "report.md").read_text()
+
+
+def test_bench_peer_outputs_that_cannot_be_evaluated_are_a_failed_row(tmp_path, monkeypatch, capsys):
+    folder = write_tum_folder(synth.generate("room", 300, 320, 240, seed=0).select("0:20"), tmp_path / "room",
+                              progress=False)
+    script = tmp_path / "run.sh"  # writes a summary but a trajectory with nothing in it
+    script.write_text('while [ $# -gt 0 ]; do [ "$1" = --out ] && out=$2; shift; done; mkdir -p "$out"; '
+                      ': > "$out/est.txt"; : > "$out/gt.txt"; echo "{}" > "$out/summary.json"\n')
+    monkeypatch.setenv("PSEUDO_RGBD_ORBSLAM3", str(script))
+    out = tmp_path / "bench"
+    assert main(["bench", "tum", "--root", str(folder), "--depth", "sensor", "--peer", "orbslam3",
+                 "--out", str(out)]) == 0  # our rows stand
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["rows"][0]["tracked"] == 20 and rep["peer"]["rows"] == [] and rep["peer"]["failed"] == ["room"]
+    assert "room: ORB-SLAM3's outputs cannot be evaluated" in capsys.readouterr().err

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ConfigError, SequenceError
+from ..errors import ConfigError, SequenceError, TrajectoryError
 
 SUITES = ("kitti", "tum", "7scenes")
 PEERS = ("orbslam3",)
@@ -414,15 +414,24 @@ def _peers(args, items: list[Item], out: Path) -> dict:
         note = (f"not installed (set ${PEER_ENV} to its run.sh); no ORB-SLAM3 rows")
         print(f"[bench] ORB-SLAM3 {note}", file=sys.stderr)
         return {"method": "orbslam3", "rows": [], "note": note}
-    rows, failed = [], []
+    done, failed, interrupted = [], [], False
     try:
         for it in items:
-            (rows if _run_peer(args, it, out, script) else failed).append(it)
+            (done if _run_peer(args, it, out, script) else failed).append(it.name)
     except KeyboardInterrupt:
+        interrupted = True
         print("[bench] interrupted: reporting ORB-SLAM3's finished sequences", file=sys.stderr)
-    note = f"{script}; failed on {', '.join(i.name for i in failed)}" if failed else str(script)
-    return {"method": "orbslam3", "script": str(script), "rows": [_peer_row(args, it, out) for it in rows],
-            "failed": [i.name for i in failed], "note": note}
+    rows = []
+    for it in items:
+        if it.name in done:
+            try:
+                rows.append(_peer_row(args, it, out))
+            except (OSError, ValueError, KeyError, SequenceError, TrajectoryError) as e:  # its files, not ours
+                print(f"[bench] {it.name}: ORB-SLAM3's outputs cannot be evaluated: {e}", file=sys.stderr)
+                failed.append(it.name)
+    note = f"{script}; failed on {', '.join(failed)}" if failed else str(script)
+    return {"method": "orbslam3", "script": str(script), "rows": rows, "failed": failed, "note": note,
+            "interrupted": interrupted}
 
 
 def bench(args) -> int:
@@ -453,6 +462,6 @@ def bench(args) -> int:
     _report(args, rows, failed, out, cores, peer)
     print((out / "report.md").read_text())
     print(f"wrote {out / 'report.md'} and {out / 'report.json'}")
-    if len(ok) < len(items):
+    if len(ok) < len(items) or (peer or {}).get("interrupted"):
         return 130
     return 1 if failed else 0
