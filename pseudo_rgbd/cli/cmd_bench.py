@@ -334,19 +334,14 @@ def _row(args, item: Item, out: Path) -> dict:
 def _plot(args, row: dict, peer_row: dict | None, out: Path) -> None:
     """OUT/plots/NAME.png: top view of the ground truth, our aligned trajectory and the peer's (KITTI: x-z;
     folders: the ground truth's two largest extents); the row gets its path. Pops the rows' positions."""
-    from ..eval.plot import save_top_view
+    from ..eval.plot import plot_trajectories
 
     gt, est = row.pop("_xyz")
-    curves = [("Ground truth", gt), (f"pseudo-rgbd ({args.depth})", est)]
-    if peer_row is not None:
-        curves.append((peer_row["method"], peer_row.pop("_xyz")[1]))
-    if args.suite == "kitti":
-        axes = (0, 2)
-    else:
-        axes = tuple(sorted(np.argsort(-np.ptp(gt, axis=0))[:2].tolist())) if len(gt) else (0, 1)
-    path = out / "plots" / f"{row['name']}.png"
-    save_top_view(path, [(label, np.asarray(p)[:, list(axes)]) for label, p in curves],
-                  title=f"{row['name']}: ATE {_fmt(row.get('ate'))} m", axes=("xyz"[axes[0]], "xyz"[axes[1]]))
+    extra = [] if peer_row is None else [(peer_row["method"], peer_row.pop("_xyz")[1])]
+    path = plot_trajectories(out / "plots" / f"{row['name']}.png", gt, est,
+                             title=f"{row['name']}: ATE {_fmt(row.get('ate'))} m",
+                             plane="xz" if args.suite == "kitti" else "auto",
+                             labels=("Ground truth", f"pseudo-rgbd ({args.depth})"), extra=extra)
     row["plot"] = str(path)
 
 

@@ -110,8 +110,9 @@ def save_top_view(path, curves: list[tuple[str, np.ndarray]], title: str = "", s
 
 
 def plot_trajectories(path, gt_positions: np.ndarray, est_positions: np.ndarray, title: str = "",
-                      plane: str = "xz", labels: tuple[str, str] = ("Ground truth", "Estimate")) -> Path:
-    """PNG top view of ground-truth vs estimated camera centres (N,3), metres.
+                      plane: str = "xz", labels: tuple[str, str] = ("Ground truth", "Estimate"),
+                      extra: list[tuple[str, np.ndarray]] = ()) -> Path:
+    """PNG top view of ground-truth vs estimated camera centres (N,3), metres; extra: more (label, (M,3)) curves.
 
     plane: two of 'xyz' (first axis right, second up), e.g. 'xz' (KITTI/camera convention top view),
     or 'auto' (the two axes along which the ground truth extends most, in xyz order).
@@ -124,5 +125,5 @@ def plot_trajectories(path, gt_positions: np.ndarray, est_positions: np.ndarray,
     if len(plane) != 2 or any(c not in "xyz" for c in plane) or plane[0] == plane[1]:
         raise ValueError(f"plot plane '{plane}': expected two different axes of 'xyz' or 'auto'")
     a, b = ("xyz".index(plane[0]), "xyz".index(plane[1]))
-    return save_top_view(path, [(labels[0], gt[:, [a, b]]), (labels[1], est[:, [a, b]])], title=title,
-                         axes=(plane[0], plane[1]))
+    curves = [(labels[0], gt), (labels[1], est)] + [(n, np.asarray(p, np.float64).reshape(-1, 3)) for n, p in extra]
+    return save_top_view(path, [(n, p[:, [a, b]]) for n, p in curves], title=title, axes=(plane[0], plane[1]))

@@ -304,9 +304,9 @@ class System:
                             self.sessions + [self.session_records(session_info)], info)
 
     # -------------------------------------------------------------------------------- per frame
-    def prepare(self, fd: FrameData, prev_image) -> "_Prepared":
+    def prepare(self, fd: FrameData, prev_input) -> "_Prepared":
         """Per-frame work that does not need the map: resize, depth, pose-net motion, ORB features (in a
-        worker thread, beside the networks). prev_image: the previous frame's net_input (its image, or that
+        worker thread, beside the networks). prev_input: the previous frame's net_input (its image, or that
         pre-processed for the networks). Thread-safe with respect to tracking (run() does it frames ahead in
         a reader thread)."""
         t_read = fd.t_read if fd.t_read is not None else time.perf_counter()
@@ -321,7 +321,7 @@ class System:
         D_kp = edge_masked_depth(D, self.cfg.depth_edge_radius, self.cfg.depth_edge_ratio) if D is not None else None
         t_depth = time.perf_counter() - t
         t = time.perf_counter()
-        T_rel = self.motion.relative_net(x, prev_image)
+        T_rel = self.motion.relative_net(x, prev_input)
         t_pose = time.perf_counter() - t
         feats, t_feat = feat.result()
         return _Prepared(fd, t_read, img, D, D_kp, feats, T_rel, t_depth, t_pose, t_feat, x)
