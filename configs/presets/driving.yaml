@@ -4,11 +4,16 @@
 base: indoor
 
 slam:
-  # bf with --depth sensor: the KITTI stereo rig, 0.54 m x 718.856 px (ORB-SLAM2 KITTI00-02.yaml). Network depth
-  # keeps bf 40: the metric rig value makes a few % of predicted depth error cost tens of px (KITTI 07 0-159 with
-  # models/kitti: ATE 0.632 m at 387.57, 0.451 / 0.473 m at 40, 0.512 / 0.546 m at 20)
-  sensor_bf: 387.57
-  th_depth: 35.0              # close/far split: depth > th_depth*bf/fx (~19 m on KITTI) is far
+  # bf with --depth sensor: a depth sigma of d^2/bf per px, LiDAR-class (2.5 cm at 10 m, 10 cm at 20 m); with
+  # th_depth below, every point closer than ~195 m at KITTI's fx (430 m on the 416-wide streets) counts as close.
+  # Depth from a stereo rig is noisier: set it to the rig's baseline x fx (KITTI: 0.54 m x 718.856 px = 387.57,
+  # ORB-SLAM2 KITTI00-02.yaml). Generated street seed 6 (2000 frames, 416x128, exact depth; the benchmark's seed 5
+  # held out), t_err / r_err: 387.57 0.854 % / 0.400, 1500 0.424 / 0.231 and 0.480 / 0.233, 4000 0.422 / 0.250
+  # (RPE 0.011 m against 0.021); 1500 with the split kept at ~42 m (th_depth 9.1) 0.703 / 0.333.
+  # Network depth keeps bf 40: the metric rig value makes a few % of predicted depth error cost tens of px
+  # (KITTI 07 0-159 with models/kitti: ATE 0.632 m at 387.57, 0.451 / 0.473 m at 40, 0.512 / 0.546 m at 20)
+  sensor_bf: 4000.0
+  th_depth: 35.0              # close/far split: depth > th_depth*bf/fx is far (network depth: bf 40, ~2 units on KITTI)
   min_depth: 0.1              # depths below this are invalid
   n_features: 2000            # features per image (KITTI 1241x376; ORB-SLAM2 KITTI: 2000)
   # depth_weight off: forward motion needs the depth for its scale, and weighting it down drifted: KITTI 07 0-159
