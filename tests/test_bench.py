@@ -46,6 +46,19 @@ def test_bench_tum_runs_folders_in_parallel_with_sensor_depth(tmp_path):
     assert rep["mean"]["ate"] == pytest.approx(sum(r["ate"] for r in rep["rows"]) / 2)
 
 
+def test_bench_preset_reaches_every_run(tmp_path):
+    """A 4:3 street is run as indoor by default; --preset driving reaches the run (its run.json says so)."""
+    folder = write_tum_folder(synth.generate("street", 40, 320, 240, seed=2), tmp_path / "street", progress=False)
+    for preset, want in (("auto", "indoor"), ("driving", "driving")):
+        out = tmp_path / f"bench-{preset}"
+        assert main(["bench", "tum", "--root", str(folder), "--depth", "sensor", "--preset", preset,
+                     "--out", str(out)]) == 0
+        info = json.loads((out / "runs" / "street" / "run.json").read_text())
+        assert info["preset"] == want
+        row = json.loads((out / "report.json").read_text())["rows"][0]
+        assert row["tracked"] == 40 and row["ate"] < 0.5  # metres over 39 m of road
+
+
 def test_bench_kitti_on_a_generated_kitti_layout_street(tmp_path):
     """The generator's KITTI layout (synth street --format kitti) runs through bench kitti end to end; a generated
     sequence named 00 gets no published KITTI 00 rows beside it."""

@@ -2,8 +2,8 @@
 # issue's street row: `bench kitti` on `synth street --seed 5`). SC-Depth V1 fine-tuned from models/kitti on
 # generated streets of seeds 31-42 (100 frames each), with their exact depth as extra supervision
 # (data.depth_supervision; scale-invariant, so the network keeps models/kitti's depth units and the driving
-# preset's thresholds stay valid). Held out: every street seed below 10 (the benchmark rows use 3, 4, 5, 7, 11
-# is not used either) and the validation seed 102. No real depth is used. Not shipped (a measuring model).
+# preset's thresholds stay valid). Held out: every street seed below 30 (the benchmarks, tests and development
+# runs use seeds 2-11) and the validation seed 102. No real depth is used. Not shipped (a measuring model).
 #   pseudo-rgbd train --config configs/train/street.yaml --export runs/street-export   (resumes from train.out_dir)
 # Keys not listed take configs/train/default.yaml.
 data:

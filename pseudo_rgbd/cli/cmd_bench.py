@@ -66,6 +66,8 @@ def register(subparsers) -> None:
     p.add_argument("--depth", choices=("net", "sensor"), default="net", help="depth source (default net)")
     p.add_argument("--frames", default=None, metavar="A:B:C", help="frame selection of every sequence")
     p.add_argument("--calib", default=None, help="calibration for every sequence (default: each sequence's own)")
+    p.add_argument("--preset", choices=("auto", "indoor", "driving", "synthetic"), default="auto",
+                   help="run's settings preset for every sequence (default auto: what `run` picks for each)")
     p.add_argument("--jobs", type=int, default=1, help="sequences run at once (default 1)")
     p.add_argument("--out", default="out/bench", help="output folder (default out/bench)")
     p.add_argument("--force", action="store_true", help="run finished sequences again")
@@ -123,7 +125,8 @@ def _items(args) -> list[Item]:
 
 def _run_command(args, item: Item, run_dir: Path) -> list[str]:
     cmd = ["run", str(item.input), "--out", str(run_dir), "--no-progress", "--rerun", "off", "--depth", args.depth]
-    for flag, v in (("--model", args.model), ("--frames", args.frames), ("--calib", args.calib)):
+    for flag, v in (("--model", args.model), ("--frames", args.frames), ("--calib", args.calib),
+                    ("--preset", None if args.preset == "auto" else args.preset)):
         if v:
             cmd += [flag, str(v)]
     if not args.dense:
