@@ -15,6 +15,7 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 REPO_ROOT = PACKAGE_DIR.parent  # the checkout; in an installed wheel this is site-packages
 SHIPPED = "_shipped"  # package-data folder of an installed wheel (setup.py)
 MODELS_ENV = "PSEUDO_RGBD_MODELS"
+PRESETS = ("indoor", "driving", "synthetic")  # the shipped settings presets, CONFIGS_DIR/presets/NAME.yaml
 
 
 def is_checkout(repo_root: Path = REPO_ROOT) -> bool:

@@ -14,13 +14,12 @@ from pathlib import Path
 from .dense.tsdf import DenseConfig
 from .errors import ConfigError
 from .flat_config import parse_key_values, read_yaml_mapping
-from .paths import CONFIGS_DIR
+from .paths import CONFIGS_DIR, PRESETS
 from .slam.config import SlamConfig
 from .slam.loop.config import LoopConfig
 from .viz.rerun_logger import VizConfig
 
 SECTIONS = {"slam": SlamConfig, "loop": LoopConfig, "dense": DenseConfig, "viz": VizConfig}
-PRESETS = ("indoor", "driving", "synthetic")  # configs/presets/NAME.yaml
 PRESET_ALIASES = {"tum": "indoor", "kitti": "driving"}  # the names of the configs/slam/*.yaml they replace
 DRIVING_MIN_ASPECT = 2.5  # auto preset: an input without a dataset kind is 'driving' when width / height >= this
                           # (KITTI's cropped 1241x376 is 3.3; 4:3 and 16:9 video stay 'indoor': pass --preset driving)

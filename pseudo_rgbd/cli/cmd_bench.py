@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError, SequenceError, TrajectoryError
+from ..paths import PRESETS
 
 SUITES = ("kitti", "tum", "7scenes")
 PEERS = ("orbslam3",)
@@ -66,7 +67,7 @@ def register(subparsers) -> None:
     p.add_argument("--depth", choices=("net", "sensor"), default="net", help="depth source (default net)")
     p.add_argument("--frames", default=None, metavar="A:B:C", help="frame selection of every sequence")
     p.add_argument("--calib", default=None, help="calibration for every sequence (default: each sequence's own)")
-    p.add_argument("--preset", choices=("auto", "indoor", "driving", "synthetic"), default="auto",
+    p.add_argument("--preset", choices=("auto", *PRESETS), default="auto",
                    help="run's settings preset for every sequence (default auto: what `run` picks for each)")
     p.add_argument("--jobs", type=int, default=1, help="sequences run at once (default 1)")
     p.add_argument("--out", default="out/bench", help="output folder (default out/bench)")
@@ -149,9 +150,14 @@ def _finished(args, folder: Path, cmd: list[str], output: str) -> bool:
     return False
 
 
-def _call(argv: list[str], folder: Path, log_name: str, cmd: list[str], env: dict | None = None, **mark) -> int:
-    """Run argv with its output in folder/log_name, then mark folder/bench.json with cmd, the exit code and
-    ``mark``; a Ctrl-C of the child interrupts the bench. Returns the exit code."""
+def _call(args, label: str, argv: list[str], folder: Path, cmd: list[str], output: str, log_name: str,
+          env: dict | None = None, **mark) -> int | None:
+    """Run argv (``label`` + cmd on stderr) with its output in folder/log_name unless cmd already finished there
+    (_finished: None), then mark folder/bench.json with cmd, the exit code and ``mark``; a Ctrl-C of the child
+    interrupts the bench. Returns the exit code."""
+    if _finished(args, folder, cmd, output):
+        return None
+    print(f"{label} {' '.join(cmd)}", file=sys.stderr, flush=True)
     with open(folder / log_name, "w") as log:
         rc = subprocess.call(argv, stdout=log, stderr=subprocess.STDOUT, env=env)
     if rc == 130 or rc < 0:
@@ -164,11 +170,10 @@ def _run(args, item: Item, out: Path, cores: int) -> bool:
     """Run one sequence unless it finished with the same command; True if its outputs are complete."""
     run_dir = out / "runs" / item.name
     cmd = _run_command(args, item, run_dir)
-    if _finished(args, run_dir, cmd, "trajectory.tum"):
+    rc = _call(args, f"[bench] {item.name}: pseudo-rgbd", [sys.executable, "-m", "pseudo_rgbd", *cmd], run_dir, cmd,
+               "trajectory.tum", "run.log", dict(os.environ, OMP_NUM_THREADS=str(cores)), cores=cores)
+    if rc is None:
         return True
-    print(f"[bench] {item.name}: pseudo-rgbd {' '.join(cmd)}", file=sys.stderr, flush=True)
-    rc = _call([sys.executable, "-m", "pseudo_rgbd", *cmd], run_dir, "run.log", cmd,
-               dict(os.environ, OMP_NUM_THREADS=str(cores)), cores=cores)
     if rc != 0:
         tail = (run_dir / "run.log").read_text().strip().splitlines()[-1:] or ["no output"]
         print(f"[bench] {item.name}: run failed (exit {rc}): {tail[0]}", file=sys.stderr)
@@ -290,10 +295,10 @@ def _run_peer(args, item: Item, out: Path, script: Path) -> bool:
     """Run the peer on one sequence unless it finished with the same command; True if it wrote a trajectory."""
     peer_dir = out / "peer" / item.name
     cmd = _peer_command(args, item, peer_dir)
-    if _finished(args, peer_dir, cmd, "est.txt"):
+    rc = _call(args, f"[bench] {item.name}: ORB-SLAM3", ["bash", str(script), *cmd], peer_dir, cmd, "est.txt",
+               "peer.log")
+    if rc is None:
         return True
-    print(f"[bench] {item.name}: ORB-SLAM3 {' '.join(cmd)}", file=sys.stderr, flush=True)
-    rc = _call(["bash", str(script), *cmd], peer_dir, "peer.log", cmd)
     ok = rc == 0 and (peer_dir / "est.txt").is_file() and (peer_dir / "summary.json").is_file()
     if not ok:
         print(f"[bench] {item.name}: ORB-SLAM3 failed (exit {rc}; see {peer_dir / 'peer.log'})", file=sys.stderr)

@@ -13,7 +13,7 @@ from pathlib import Path
 from ..api import default_model_dir, depth_and_motion
 from ..camera import Camera
 from ..errors import ConfigError, ModelError
-from ..paths import model_source_hint, resolve_model_dir
+from ..paths import PRESETS, model_source_hint, resolve_model_dir
 
 
 def register(subparsers) -> None:
@@ -37,7 +37,7 @@ def register(subparsers) -> None:
                    help="depth source: the depth network (pseudo-RGBD, default) or the sequence's depth maps")
     p.add_argument("--out", default="out/run", help="output folder (default out/run)")
     p.add_argument("--frames", default=None, metavar="A:B:C", help="frame selection START:STOP:STEP")
-    p.add_argument("--preset", choices=("auto", "indoor", "driving", "synthetic"), default="auto",
+    p.add_argument("--preset", choices=("auto", *PRESETS), default="auto",
                    help="settings (configs/presets/NAME.yaml): indoor (dense map to 4 m), driving (dense map to 30 m) "
                         "or synthetic (the demo's, for models/synthetic); auto (default, printed): driving for KITTI "
                         "sequences and images wider than 2.5:1, else indoor, so a 16:9 dashcam video needs "
