@@ -2,6 +2,7 @@
 trajectory beside it, resume), and a folder suite on generated TUM folders run two at a time."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -165,3 +166,83 @@ def test_bench_peer_outputs_that_cannot_be_evaluated_are_a_failed_row(tmp_path, 
     rep = json.loads((out / "report.json").read_text())
     assert rep["rows"][0]["tracked"] == 20 and rep["peer"]["rows"] == [] and rep["peer"]["failed"] == ["room"]
     assert "room: ORB-SLAM3's outputs cannot be evaluated" in capsys.readouterr().err
+
+
+def test_bench_map_sessions_localise_and_join(tmp_path):
+    """--map-frames maps first; --localize then tracks the rest in that map, scored with the mapping session's
+    alignment (recomputed here); without it both sessions' frames of the joint map are scored."""
+    from pseudo_rgbd.eval.ate import align_trajectory, associate
+    from pseudo_rgbd.io.trajectory import read_tum
+
+    folder = write_tum_folder(synth.generate("room", 300, 320, 240, seed=0).select("0:80"), tmp_path / "room",
+                              progress=False)
+    base = ["bench", "tum", "--root", str(folder), "--depth", "sensor", "--map-frames", "0:40", "--frames", "40:80"]
+    out = tmp_path / "loc"
+    assert main(base + ["--localize", "--out", str(out)]) == 0
+    row = json.loads((out / "report.json").read_text())["rows"][0]
+    runs = out / "runs"
+    info = json.loads((runs / "room" / "run.json").read_text())
+    assert info["map"]["localize"] and row["tracked"] == 40 and row["mapping_tracked"] == 40
+    gt1, est1 = read_tum(runs / "room-mapping" / "groundtruth.tum"), read_tum(runs / "room-mapping" / "trajectory.tum")
+    i, j = associate(gt1, est1)
+    _, S, _ = align_trajectory(est1.subset(j), gt1.subset(i), "se3")
+    gt, est = read_tum(runs / "room" / "groundtruth.tum"), read_tum(runs / "room" / "trajectory.tum")
+    p = est.positions @ S[:3, :3].T + S[:3, 3]
+    assert len(gt) == len(est) == 40
+    assert row["ate"] == pytest.approx(float(np.sqrt(np.mean(np.sum((p - gt.positions) ** 2, axis=1)))), rel=1e-9)
+    assert row["ate"] < 0.02 and "mapping session" in row["align"]
+
+    out = tmp_path / "joint"
+    assert main(base + ["--out", str(out)]) == 0
+    row = json.loads((out / "report.json").read_text())["rows"][0]
+    assert row["ate_pairs"] == 80 and row["ate"] < 0.02 and row["tracked"] == 40
+    assert "both sessions" in (out / "report.md").read_text()
+    assert main(["bench", "tum", "--root", str(folder), "--localize", "--out", str(tmp_path / "bad")]) == 1
+
+
+def test_bench_stream_serves_each_folder_live_and_scores_the_frames_it_kept(tmp_path):
+    """--stream 30: the folder played as an MJPEG stream; the row has latency and drops, and the ground truth written
+    beside the run is each kept frame's own (matched by frame number, dropped frames left out)."""
+    room = synth.generate("room", 300, 320, 240, seed=0).select("0:60")
+    folder = write_tum_folder(room, tmp_path / "room", progress=False)
+    out = tmp_path / "bench"
+    assert main(["bench", "tum", "--root", str(folder), "--model", str(MODELS_DIR / "synthetic"), "--stream", "30",
+                 "--out", str(out)]) == 0
+    row = json.loads((out / "report.json").read_text())["rows"][0]
+    run = out / "runs" / "room"
+    info = json.loads((run / "run.json").read_text())
+    assert info["live"] and row["stream_hz"] == 30 and row["input_frames"] == 60
+    assert row["frames"] + row["dropped"] == 60 and row["tracked"] >= 0.9 * row["frames"]
+    assert 0 < row["latency_median"] <= row["latency_p95"]
+    kept = sorted(set(range(60)) - set(info["dropped_frames"]))
+    from pseudo_rgbd.io.trajectory import read_tum
+    gt = read_tum(run / "groundtruth.tum")
+    assert np.allclose(gt.poses, room.gt_poses()[kept])
+    assert row["ate"] < 0.1 * np.linalg.norm(np.diff(room.gt_poses()[:, :3, 3], axis=0), axis=1).sum()
+    assert "latency p95 (ms)" in (out / "report.md").read_text()
+    assert main(["bench", "tum", "--root", str(folder), "--stream", "30", "--depth", "sensor",
+                 "--out", str(tmp_path / "bad")]) == 1
+
+
+def test_bench_peer_that_hangs_is_stopped_with_its_children_and_reported(tmp_path, monkeypatch, capsys):
+    """A peer that never finishes (its runner's child sleeping) is stopped after --peer-timeout, child included,
+    and is a failed peer row; our own row and report are complete."""
+    import time
+
+    folder = write_tum_folder(synth.generate("room", 300, 320, 240, seed=0).select("0:20"), tmp_path / "room",
+                              progress=False)
+    pid_file = tmp_path / "child.pid"
+    script = tmp_path / "run.sh"
+    script.write_text(f"#!/bin/bash\nsleep 300 &\necho $! > {pid_file}\nwait\n")
+    monkeypatch.setenv("PSEUDO_RGBD_ORBSLAM3", str(script))
+    out = tmp_path / "bench"
+    t0 = time.monotonic()
+    assert main(["bench", "tum", "--root", str(folder), "--depth", "sensor", "--peer", "orbslam3",
+                 "--peer-timeout", "3", "--out", str(out)]) == 0  # a peer failure is not ours
+    assert time.monotonic() - t0 < 120
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["rows"][0]["tracked"] == 20 and rep["peer"]["rows"] == [] and rep["peer"]["failed"] == ["room"]
+    assert "did not finish in 3 s" in capsys.readouterr().err
+    stat = Path(f"/proc/{int(pid_file.read_text())}/stat")  # the runner's child went with it (gone, or a zombie)
+    time.sleep(0.5)
+    assert not stat.exists() or stat.read_text().rsplit(")", 1)[1].split()[0] in ("Z", "X")

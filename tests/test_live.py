@@ -2,13 +2,8 @@
 is behind, listed, ground truth still matched by index), --pose-out, latency in run.json, and what is refused."""
 
 import dataclasses
-import http.server
 import json
-import socketserver
-import threading
-import time
 
-import cv2
 import numpy as np
 import pytest
 
@@ -17,6 +12,7 @@ from pseudo_rgbd.cli.main import main
 from pseudo_rgbd.errors import SequenceError
 from pseudo_rgbd.eval.ate import ate
 from pseudo_rgbd.io.live import NewestFrame, is_live_source
+from pseudo_rgbd.io.stream_server import MjpegServer
 from pseudo_rgbd.io.trajectory import Trajectory, read_tum
 from pseudo_rgbd.paths import MODELS_DIR
 
@@ -31,36 +27,12 @@ def room():
 @pytest.fixture(scope="module")
 def mjpeg(room, tmp_path_factory):
     """(URL, cam.yaml) of a local HTTP MJPEG server that streams the synthetic room at 30 Hz, once per client."""
-    jpgs = [cv2.imencode(".jpg", cv2.cvtColor(fd.image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 95])[1]
-            .tobytes() for fd in room.select(f"0:{N_STREAM}")]
-
-    class Handler(http.server.BaseHTTPRequestHandler):
-        def do_GET(self):
-            self.send_response(200)
-            self.send_header("Content-Type", "multipart/x-mixed-replace; boundary=frame")
-            self.end_headers()
-            t0 = time.monotonic()
-            for k, j in enumerate(jpgs):
-                wait = t0 + k / 30.0 - time.monotonic()
-                if wait > 0:
-                    time.sleep(wait)
-                try:
-                    self.wfile.write(b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: %d\r\n\r\n" % len(j)
-                                     + j + b"\r\n")
-                except (BrokenPipeError, ConnectionResetError):
-                    return
-
-        def log_message(self, *args):
-            pass
-
-    server = socketserver.ThreadingTCPServer(("127.0.0.1", 0), Handler)
-    server.daemon_threads = True
-    threading.Thread(target=server.serve_forever, daemon=True).start()
+    server = MjpegServer([fd.image for fd in room.select(f"0:{N_STREAM}")], 30.0)
     c = room.camera
     cam = tmp_path_factory.mktemp("cam") / "cam.yaml"
     cam.write_text(f"fx: {c.fx}\nfy: {c.fy}\ncx: {c.cx}\ncy: {c.cy}\nwidth: {c.width}\nheight: {c.height}\n")
-    yield f"http://127.0.0.1:{server.server_address[1]}/stream.mjpg", cam
-    server.shutdown()
+    yield server.url, cam
+    server.close()
 
 
 def test_newest_frame_slot_drops_what_was_not_taken():

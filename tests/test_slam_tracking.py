@@ -78,3 +78,31 @@ def test_distinct_ids_equal_np_unique_of_the_valid_ids():
     got = pts.distinct_ids(arrays)
     assert np.array_equal(got, ref[ref >= 0]) and got.dtype == np.int64
     assert len(pts.distinct_ids([])) == 0
+
+
+def test_a_wrong_pose_network_is_checked_against_constant_velocity():
+    """A pose network that predicts 6 deg of yaw too much on every frame (a network on video unlike its training):
+    with motion_check_cv each frame is tracked from the constant-velocity prediction instead, and the run keeps
+    exact-depth accuracy, never lost; the choice is counted in stats.cv_predictions (none without the check)."""
+    from pseudo_rgbd.geometry.transforms import make_T, so3_exp
+    from pseudo_rgbd.slam.motion_model import MotionModel
+
+    class WrongPoseNet:
+        has_pose = True
+
+        def predict_pose(self, cur, prev):
+            return make_T(so3_exp(np.array([0.0, np.deg2rad(6.0), 0.0])), np.array([0.05, 0.0, 0.0]))
+
+    seq = synth.generate("room", 300, 320, 240).select("0:40")
+    gt = seq.gt_poses()
+    base = load_settings("indoor").slam.replace(local_mapping_thread=False, ba_process=False)
+    out = {}
+    for check in (False, True):
+        system = System(seq.camera, base.replace(motion_check_cv=check), SensorDepth(),
+                        motion=MotionModel("pose_net", model=WrongPoseNet()))
+        res = system.run(seq, progress=False)
+        out[check] = (res.stats["cv_predictions"], res.tracked.sum(), res.relocalizations,
+                      _ate(res.poses[:, :3, 3], gt[:, :3, 3]))
+    assert out[False][0] == 0 and out[True][0] >= 35, out  # every frame after the first two (no velocity yet)
+    assert out[True][1] == 40 and out[True][2] == 0 and out[True][3] < 0.01, out
+    assert out[False][2] > 0, out  # without the check the wrong predictions lose tracking (relocalised: 2 here)

@@ -12,6 +12,11 @@ of kitti-odom-eval's example (the shared data README) and the thesis' Table 3.4 
 ORB-SLAM2 stereo / DF-VO trajectories evaluated on the same frames. tum / 7scenes: folders with ground truth;
 ATE (Sim(3) for pseudo-RGBD, SE(3) for sensor depth) and RPE from `eval ate`.
 
+Sessions (tum / 7scenes): --map-frames A:B maps those frames first, then --frames runs in that map (--load-map),
+scored over both sessions' frames of the joint map, or with --localize only localised and scored with the mapping
+session's alignment. --stream HZ serves each folder as a live MJPEG stream from 127.0.0.1 and runs on its URL
+(latency, dropped frames; the ground truth matched by frame).
+
 --peer orbslam3 also runs ORB-SLAM3 on the same frames (RGB-D beside sensor depth, monocular beside pseudo-RGBD,
 paced to the frame rate as its example programs are) when its runner is installed: $PSEUDO_RGBD_ORBSLAM3, else
 peers/orbslam3/run.sh beside the data folder (../shared/peers in the project's layout). It is a separate program,
@@ -74,8 +79,21 @@ def register(subparsers) -> None:
     p.add_argument("--force", action="store_true", help="run finished sequences again")
     p.add_argument("--dense", action="store_true", help="also build the dense map (default --no-dense)")
     p.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", help="config overrides passed to run")
+    p.add_argument("--map-frames", default=None, metavar="A:B:C",
+                   help="tum / 7scenes: first map these frames of every sequence (--save-map), then run --frames in "
+                        "that map (--load-map): ATE over both sessions' frames (their joint map, `map export`)")
+    p.add_argument("--stream", type=float, default=None, metavar="HZ",
+                   help="tum / 7scenes, network depth: serve each sequence's frames as a live MJPEG stream from "
+                        "127.0.0.1 at HZ and run on the stream (a camera's case: frames dropped while tracking is "
+                        "behind); latency and dropped frames join the row, the ground truth is matched by frame")
+    p.add_argument("--localize", action="store_true",
+                   help="with --map-frames: the second session only localises (run --localize); its ATE uses the "
+                        "mapping session's alignment to the ground truth (one alignment for both)")
     p.add_argument("--peer", choices=PEERS, default=None,
                    help="also run this peer on the same frames when it is installed (see the description)")
+    p.add_argument("--peer-timeout", type=float, default=900.0, metavar="S",
+                   help="a peer run that has not finished after S seconds is stopped and reported as failed "
+                        "(default 900: a whole KITTI sequence paced at 10 Hz takes under 500)")
     p.add_argument("--peer-unpaced", action="store_true",
                    help="feed the monocular peer frames as fast as it takes them (its frame rate; it may lose "
                         "tracking on 2 cores) instead of at the sequence's rate")
@@ -124,17 +142,38 @@ def _items(args) -> list[Item]:
             enumerate(zip(names, args.root))]
 
 
-def _run_command(args, item: Item, run_dir: Path) -> list[str]:
-    cmd = ["run", str(item.input), "--out", str(run_dir), "--no-progress", "--rerun", "off", "--depth", args.depth]
-    for flag, v in (("--model", args.model), ("--frames", args.frames), ("--calib", args.calib),
+def _run_command(args, item: Item, run_dir: Path, frames: str | None = None,
+                 stream: tuple[str, Path] | None = None) -> list[str]:
+    """The `run` command of one sequence into run_dir: the evaluated session (frames None: --frames, in the
+    mapping session's map with --map-frames), or the mapping session of --map-frames (frames = args.map_frames);
+    stream (URL, calibration file): run on the stream that serves the sequence's frames instead."""
+    mapping = frames is not None
+    src, frames, calib = (stream[0], None, stream[1]) if stream else (item.input, frames or args.frames, args.calib)
+    cmd = ["run", str(src), "--out", str(run_dir), "--no-progress", "--rerun", "off", "--depth", args.depth]
+    for flag, v in (("--model", args.model), ("--frames", frames), ("--calib", calib),
                     ("--preset", None if args.preset == "auto" else args.preset)):
         if v:
             cmd += [flag, str(v)]
     if not args.dense:
         cmd.append("--no-dense")
+    if args.map_frames:
+        if mapping:
+            cmd += ["--save-map", str(_map_dir(run_dir))]
+        else:
+            cmd += ["--load-map", str(_map_dir(_mapping_dir(run_dir.parent, item)))]
+            cmd += ["--localize"] if args.localize else ["--save-map", str(_map_dir(run_dir))]
     if args.set:
         cmd += ["--set", *args.set]
     return cmd
+
+
+def _mapping_dir(runs: Path, item: Item) -> Path:
+    """The mapping session's run folder of --map-frames (beside the evaluated run's)."""
+    return runs / f"{item.name}-mapping"
+
+
+def _map_dir(run_dir: Path) -> Path:
+    return run_dir / "map"
 
 
 def _finished(args, folder: Path, cmd: list[str], output: str) -> bool:
@@ -151,29 +190,126 @@ def _finished(args, folder: Path, cmd: list[str], output: str) -> bool:
 
 
 def _call(args, label: str, argv: list[str], folder: Path, cmd: list[str], output: str, log_name: str,
-          env: dict | None = None, **mark) -> int | None:
+          env: dict | None = None, timeout: float | None = None, **mark) -> int | None:
     """Run argv (``label`` + cmd on stderr) with its output in folder/log_name unless cmd already finished there
     (_finished: None), then mark folder/bench.json with cmd, the exit code and ``mark``; a Ctrl-C of the child
-    interrupts the bench. Returns the exit code."""
+    interrupts the bench. ``timeout`` (s): the child and its children are stopped after it (exit code 124).
+    Returns the exit code."""
     if _finished(args, folder, cmd, output):
         return None
     print(f"{label} {' '.join(cmd)}", file=sys.stderr, flush=True)
     with open(folder / log_name, "w") as log:
-        rc = subprocess.call(argv, stdout=log, stderr=subprocess.STDOUT, env=env)
-    if rc == 130 or rc < 0:
+        if timeout is None:
+            rc = subprocess.call(argv, stdout=log, stderr=subprocess.STDOUT, env=env)
+        else:
+            rc = _call_with_timeout(argv, log, env, timeout)
+    if rc == 124 and timeout is not None:
+        print(f"{label}: did not finish in {timeout:g} s; stopped", file=sys.stderr)
+    elif rc == 130 or rc < 0:
         raise KeyboardInterrupt
     (folder / "bench.json").write_text(json.dumps({"command": cmd, "rc": rc, **mark}, indent=2) + "\n")
     return rc
 
 
+def _call_with_timeout(argv: list[str], log, env: dict | None, timeout: float) -> int:
+    """argv in its own process group, stopped with all its children (SIGTERM, then SIGKILL) after timeout
+    seconds (124) or when the bench is interrupted (the interruption goes on)."""
+    import signal
+
+    p = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+
+    def stop() -> None:
+        for sig, wait in ((signal.SIGTERM, 5.0), (signal.SIGKILL, None)):
+            try:
+                os.killpg(p.pid, sig)
+                p.wait(wait)
+                return
+            except ProcessLookupError:
+                return
+            except subprocess.TimeoutExpired:
+                continue
+
+    try:
+        return p.wait(timeout)
+    except subprocess.TimeoutExpired:
+        stop()
+        return 124
+    except KeyboardInterrupt:
+        stop()
+        raise
+
+
 def _run(args, item: Item, out: Path, cores: int) -> bool:
-    """Run one sequence unless it finished with the same command; True if its outputs are complete."""
+    """Run one sequence unless it finished with the same command (with --map-frames: its mapping session first,
+    and the evaluated session again whenever the mapping session ran); True if its outputs are complete."""
     run_dir = out / "runs" / item.name
+    env = dict(os.environ, OMP_NUM_THREADS=str(cores))
+    if args.map_frames:
+        mapping = _mapping_dir(out / "runs", item)
+        cmd = _run_command(args, item, mapping, frames=args.map_frames)
+        rc = _call(args, f"[bench] {item.name} (mapping session): pseudo-rgbd", [sys.executable, "-m", "pseudo_rgbd",
+                   *cmd], mapping, cmd, "trajectory.tum", "run.log", env, cores=cores)
+        if rc is not None and not _ran_ok(item, mapping, rc):
+            return False
+        if rc is not None:
+            (run_dir / "bench.json").unlink(missing_ok=True)  # a new map: the session in it runs again
     cmd = _run_command(args, item, run_dir)
+    if args.stream:
+        return _run_stream(args, item, run_dir, cmd, env, cores)
     rc = _call(args, f"[bench] {item.name}: pseudo-rgbd", [sys.executable, "-m", "pseudo_rgbd", *cmd], run_dir, cmd,
-               "trajectory.tum", "run.log", dict(os.environ, OMP_NUM_THREADS=str(cores)), cores=cores)
+               "trajectory.tum", "run.log", env, cores=cores)
     if rc is None:
         return True
+    if rc == 0 and args.map_frames and not args.localize:
+        with open(run_dir / "export.log", "w") as log:
+            rc = subprocess.call([sys.executable, "-m", "pseudo_rgbd", "map", "export", str(_map_dir(run_dir)),
+                                  "--format", "tum", "--out", str(run_dir / "joint")], stdout=log,
+                                 stderr=subprocess.STDOUT)
+        if rc != 0:
+            (run_dir / "bench.json").unlink(missing_ok=True)
+            print(f"[bench] {item.name}: map export failed (exit {rc}, {run_dir / 'export.log'})", file=sys.stderr)
+            return False
+    return _ran_ok(item, run_dir, rc)
+
+
+def _run_stream(args, item: Item, run_dir: Path, cmd: list[str], env: dict, cores: int) -> bool:
+    """--stream: the sequence's frames served at args.stream Hz and `run` on the stream's URL (with the sequence's
+    calibration, written to run_dir/stream-cam.yaml); then run_dir/groundtruth.tum: the ground truth of each frame
+    that was tracked (not dropped), at its stamp. The bench mark records cmd (the folder, not the URL) and the rate."""
+    from ..camera.calib import write_plain_yaml
+    from ..io.sequences import open_sequence
+    from ..io.stream_server import MjpegServer
+    from ..io.trajectory import Trajectory, read_tum, write_tum
+
+    cmd = [*cmd, "--stream", f"{args.stream:g}"]  # what the mark records: bench's stream of that folder
+    if _finished(args, run_dir, cmd, "groundtruth.tum"):
+        return True
+    seq = open_sequence(item.input, frames=args.frames, calib=args.calib)
+    gt = seq.gt_poses()
+    if gt is None:
+        raise SequenceError(f"{item.input}: no ground truth to score the stream against")
+    cam = run_dir / "stream-cam.yaml"
+    write_plain_yaml(seq.camera, cam)
+    with MjpegServer([fd.image for fd in seq], args.stream) as server:
+        argv = _run_command(args, item, run_dir, stream=(server.url, cam))
+        rc = _call(args, f"[bench] {item.name}: served at {server.url}, pseudo-rgbd",
+                   [sys.executable, "-m", "pseudo_rgbd", *argv], run_dir, cmd, "trajectory.tum", "run.log", env,
+                   cores=cores)
+    if rc != 0:
+        return _ran_ok(item, run_dir, rc)
+    info = json.loads((run_dir / "run.json").read_text())
+    est = read_tum(run_dir / "trajectory.tum")
+    kept = sorted(set(range(len(gt))) - set(info["dropped_frames"]))
+    if info["input_frames"] != len(gt) or len(kept) != len(est):
+        (run_dir / "bench.json").unlink(missing_ok=True)
+        raise SequenceError(f"{run_dir / 'run.json'}: {info['input_frames']} frames arrived, {len(est)} poses for "
+                            f"{len(kept)} frames not dropped; expected the {len(gt)} frames served, one pose each")
+    write_tum(run_dir / "groundtruth.tum", Trajectory(est.stamps, gt[kept]))
+    return True
+
+
+def _ran_ok(item: Item, run_dir: Path, rc: int) -> bool:
+    """rc == 0, else the run's last log line is printed."""
     if rc != 0:
         tail = (run_dir / "run.log").read_text().strip().splitlines()[-1:] or ["no output"]
         print(f"[bench] {item.name}: run failed (exit {rc}): {tail[0]}", file=sys.stderr)
@@ -243,13 +379,41 @@ def _folder_metrics(ref_path: Path, est_path: Path, align: str) -> dict:
             "rpe_rot": r["rot"]["rmse"], "_xyz": (a["ref"].positions, a["est_aligned"].positions)}
 
 
-def _folder_row(args, item: Item, out: Path) -> dict:
-    run_dir = out / "runs" / item.name
+def _ground_truth(run_dir: Path, item: Item) -> Path:
     gt_path = run_dir / "groundtruth.tum"
     if not gt_path.is_file():
         raise SequenceError(f"{item.input}: no ground truth (the run wrote no groundtruth.tum)")
+    return gt_path
+
+
+def _folder_row(args, item: Item, out: Path) -> dict:
+    run_dir = out / "runs" / item.name
+    gt_path = _ground_truth(run_dir, item)
     align = "se3" if args.depth == "sensor" else "sim3"
-    return {"name": item.name, "align": align, **_folder_metrics(gt_path, run_dir / "trajectory.tum", align)}
+    if not args.map_frames:
+        return {"name": item.name, "align": align, **_folder_metrics(gt_path, run_dir / "trajectory.tum", align)}
+    from ..eval.ate import align_trajectory, associate, error_statistics
+    from ..io.trajectory import Trajectory, read_tum, write_tum
+
+    mapping = _mapping_dir(out / "runs", item)
+    gt1, est1 = read_tum(_ground_truth(mapping, item)), read_tum(mapping / "trajectory.tum")
+    if args.localize:  # the mapping session's alignment for both sessions
+        i, j = associate(gt1, est1)
+        _, S, _ = align_trajectory(est1.subset(j), gt1.subset(i), align)
+        gt, est = read_tum(gt_path), read_tum(run_dir / "trajectory.tum")
+        i, j = associate(gt, est)
+        x = est.subset(j).positions
+        err = np.linalg.norm(x @ S[:3, :3].T + S[:3, 3] - gt.subset(i).positions, axis=1)
+        m = _folder_metrics(gt_path, run_dir / "trajectory.tum", align)  # RPE; its ATE is its own alignment's
+        m.update(ate=error_statistics(err)["rmse"], ate_pairs=int(len(err)), scale=float(np.cbrt(np.linalg.det(
+            S[:3, :3]))), _xyz=(gt.subset(i).positions, x @ S[:3, :3].T + S[:3, 3]))
+        m["mapping_ate"] = _folder_metrics(mapping / "groundtruth.tum", mapping / "trajectory.tum", align)["ate"]
+        return {"name": item.name, "align": f"{align} of the mapping session", **m}
+    gt2 = read_tum(gt_path)
+    joint = run_dir / "joint" / "groundtruth.tum"
+    write_tum(joint, Trajectory(np.concatenate([gt1.stamps, gt2.stamps]), np.concatenate([gt1.poses, gt2.poses])))
+    m = _folder_metrics(joint, run_dir / "joint" / "trajectory.tum", align)
+    return {"name": item.name, "align": f"{align}, both sessions", **m}
 
 
 # ----------------------------------------------------------------------------- the peer (ORB-SLAM3)
@@ -296,7 +460,7 @@ def _run_peer(args, item: Item, out: Path, script: Path) -> bool:
     peer_dir = out / "peer" / item.name
     cmd = _peer_command(args, item, peer_dir)
     rc = _call(args, f"[bench] {item.name}: ORB-SLAM3", ["bash", str(script), *cmd], peer_dir, cmd, "est.txt",
-               "peer.log")
+               "peer.log", timeout=args.peer_timeout)
     if rc is None:
         return True
     ok = rc == 0 and (peer_dir / "est.txt").is_file() and (peer_dir / "summary.json").is_file()
@@ -336,6 +500,14 @@ def _row(args, item: Item, out: Path) -> dict:
     mark = json.loads((out / "runs" / item.name / "bench.json").read_text())
     row.update(frames=info["frames"], tracked=info["tracked"], fps=info["fps"], wall_s=info["wall_s"],
                cores=mark.get("cores"), model=info.get("model"))
+    if args.stream:
+        lat = info.get("latency_ms") or {}
+        row.update(stream_hz=args.stream, latency_median=lat.get("median"), latency_p95=lat.get("p95"),
+                   dropped=len(info["dropped_frames"]), input_frames=info["input_frames"])
+    if args.map_frames:
+        first = json.loads((_mapping_dir(out / "runs", item) / "run.json").read_text())
+        row.update(mapping_frames=first["frames"], mapping_tracked=first["tracked"],
+                   relocalizations=info["relocalizations"], segments=info["stats"]["segments"])
     return row
 
 
@@ -353,6 +525,9 @@ def _plot(args, row: dict, peer_row: dict | None, out: Path) -> None:
     row["plot"] = str(path)
 
 
+_DIGITS = {"fps": 1, "latency_median": 1, "latency_p95": 1, "dropped": 0}  # report.md decimals (default 3)
+
+
 def _fmt(v, nd=3) -> str:
     return "–" if v is None else f"{v:.{nd}f}"
 
@@ -365,24 +540,31 @@ def _mean(rows: list[dict], keys) -> dict:
 def _report(args, rows: list[dict], failed: list[str], out: Path, cores: int, peer: dict | None = None) -> None:
     kitti = args.suite == "kitti"
     keys = ("t_err", "r_err", "ate", "rpe_trans", "rpe_rot", "fps") if kitti else ("ate", "rpe_trans", "rpe_rot", "fps")
+    if args.stream:
+        keys += ("latency_median", "latency_p95", "dropped")
     mean = _mean(rows, keys)
     doc = {"suite": args.suite, "depth": args.depth, "model": args.model, "frames": args.frames, "jobs": args.jobs,
+           "map_frames": args.map_frames, "localize": bool(args.localize),
            "cores_per_run": cores, "rows": rows, "mean": mean, "failed": failed}
     if peer is not None:
         doc["peer"] = {**peer, "mean": _mean(peer["rows"], keys)}
     (out / "report.json").write_text(json.dumps(doc, indent=2) + "\n")
     head = {"t_err": "t_err (%)", "r_err": "r_err (°/100 m)", "ate": "ATE (m)", "rpe_trans": "RPE (m)",
-            "rpe_rot": "RPE (°)", "fps": "frames/s"}
+            "rpe_rot": "RPE (°)", "fps": "frames/s", "latency_median": "latency median (ms)",
+            "latency_p95": "latency p95 (ms)", "dropped": "dropped"}
     net = args.depth == "net"
     alignment = ("7-DoF" if net else "6-DoF") if kitti else ("Sim(3)" if net else "SE(3)")
     lines = [f"# bench {args.suite} (depth {args.depth}, {alignment} alignment)", "",
              f"{len(rows)} sequences, {args.jobs} at a time, {cores} core(s) each; frames {args.frames or 'all'}; "
-             "top views in plots/NAME.png.", "",
+             "top views in plots/NAME.png.", *_sessions_line(args),
+             *(["", f"Each sequence served as a live MJPEG stream at {args.stream:g} Hz from 127.0.0.1; frames that "
+                     "arrived while tracking was busy were dropped (the dropped column), latency is frame read to "
+                     "pose."] if args.stream else []), "",
              "| sequence | tracked | " + " | ".join(head[k] for k in keys) + " |",
              "|---|---|" + "---|" * len(keys)]
     for r in rows:
         lines.append(f"| {r['name']} | {r['tracked']}/{r['frames']} | " + " | ".join(
-            _fmt(r.get(k), 1 if k == "fps" else 3) for k in keys) + " |")
+            _fmt(r.get(k), _DIGITS.get(k, 3)) for k in keys) + " |")
         for p in r.get("published", []):
             lines.append(f"| {r['name']} {p['method']} ({p['source']}) | {p['frames']} | {_fmt(p['t_err'])} | "
                          f"{_fmt(p['r_err'])} | {_fmt(p['ate'])} | | | |")
@@ -394,12 +576,12 @@ def _report(args, rows: list[dict], failed: list[str], out: Path, cores: int, pe
                             f"{_fmt(p.get('ate_largest_map'))})")
                 lines.append(f"| {r['name']} {p['method']}{', paced' if p['paced'] else ''} | "
                              f"{p['tracked']}/{p['frames']}{maps} | " + " | ".join(
-                                 _fmt(p.get(k), 1 if k == "fps" else 3) for k in keys) + " |")
+                                 _fmt(p.get(k), _DIGITS.get(k, 3)) for k in keys) + " |")
     if rows:
-        lines.append("| **mean** | | " + " | ".join(_fmt(mean.get(k), 1 if k == "fps" else 3) for k in keys) + " |")
+        lines.append("| **mean** | | " + " | ".join(_fmt(mean.get(k), _DIGITS.get(k, 3)) for k in keys) + " |")
     if peer is not None and peer["rows"]:
         pm = doc["peer"]["mean"]
-        lines.append("| **ORB-SLAM3 mean** | | " + " | ".join(_fmt(pm.get(k), 1 if k == "fps" else 3)
+        lines.append("| **ORB-SLAM3 mean** | | " + " | ".join(_fmt(pm.get(k), _DIGITS.get(k, 3))
                                                           for k in keys) + " |")
     if peer is not None and peer.get("note"):
         lines += ["", f"ORB-SLAM3: {peer['note']}"]
@@ -408,6 +590,16 @@ def _report(args, rows: list[dict], failed: list[str], out: Path, cores: int, pe
     if failed:
         lines += ["", f"Failed runs (see OUT/runs/NAME/run.log): {', '.join(failed)}."]
     (out / "report.md").write_text("\n".join(lines) + "\n")
+
+
+def _sessions_line(args) -> list[str]:
+    if not args.map_frames:
+        return []
+    if args.localize:
+        return ["", f"Frames {args.map_frames} mapped first; the rows localise {args.frames or 'all frames'} in that map "
+                    "(tracked = the localising session's), ATE with the mapping session's alignment."]
+    return ["", f"Frames {args.map_frames} mapped first, then {args.frames or 'all frames'} in that map (tracked = the "
+                "second session's); ATE over both sessions' frames of the joint map."]
 
 
 def _peers(args, items: list[Item], out: Path) -> dict:
@@ -440,6 +632,16 @@ def _peers(args, items: list[Item], out: Path) -> dict:
 def bench(args) -> int:
     if args.jobs < 1:
         raise ConfigError(f"--jobs {args.jobs}: expected at least 1")
+    if args.localize and not args.map_frames:
+        raise ConfigError("--localize: localises in a map made first; pass --map-frames A:B")
+    if args.map_frames and args.suite == "kitti":
+        raise ConfigError("--map-frames: for tum / 7scenes folders (bench kitti has no sessions)")
+    if args.stream is not None:
+        if args.stream <= 0 or args.suite == "kitti" or args.depth == "sensor" or args.map_frames or args.peer:
+            raise ConfigError(f"--stream {args.stream:g}: expected a positive rate, for tum / 7scenes folders with "
+                              "network depth (a stream carries colour only), without --map-frames or --peer")
+    if args.map_frames and args.peer:
+        raise ConfigError("--map-frames: ORB-SLAM3 is not run in sessions here; leave out --peer")
     items = _items(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

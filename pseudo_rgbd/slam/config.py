@@ -34,6 +34,7 @@ class SlamConfig:
     grid_cell: int = 32  # cell size (pixels at each level) of the spreading grid
     # --- motion model
     motion_model: str = "pose_net"  # "pose_net" (thesis eq. 3.11) or "constant_velocity"; pose_net falls back to CV
+    motion_check_cv: bool = False  # pose_net: also track the last frame from the constant-velocity prediction and keep the pose with more inliers
     # --- tracking
     search_radius_last: float = 7.0  # window (px, x scale^level) for matches from the last frame (ORB-SLAM2 th=7)
     search_radius_local: float = 3.0  # window factor for local-map projection (ORB-SLAM2 RGB-D th=3)

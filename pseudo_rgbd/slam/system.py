@@ -380,11 +380,15 @@ class System:
                 rec = self.records[-1]
                 with self.map.lock:
                     last.T_wc = self.record_pose(rec)
-                T_rel = T_rel if T_rel is not None else self.motion.relative(None, None)
-                T_pred = rigid(last.T_wc @ T_rel)
+                T_cv = self.motion.relative(None, None)  # constant velocity (identity with no velocity)
+                # the pose network's prediction, checked against constant velocity: on video unlike its training
+                # the network's motion can be wrong where the last frame's motion is not
+                T_alt = rigid(last.T_wc @ T_cv) if (T_rel is not None and cfg.motion_check_cv) else None
+                T_pred = rigid(last.T_wc @ (T_rel if T_rel is not None else T_cv))
             else:
                 T_pred = fd.pose_gt.copy() if (fd.pose_gt is not None and cfg.init_from_gt) else np.eye(4)
-            res = tr.track(f, T_pred)
+                T_alt = None
+            res = tr.track(f, T_pred, T_alt)
             ref = tr.ref_kf
             T_ref_c = rigid(inv_T(ref.T_wc) @ f.T_wc) if ref is not None else f.T_wc.copy()
         if not res.tracked or last is None or not last.tracked:
@@ -593,6 +597,7 @@ class System:
                    "points_triangulated": self.local_mapping.n_triangulated, "frames_refined": self.n_refined,
                    "refine_s": round(self.refine_s, 3),
                    "segments": self.tracker.n_segments,
+                   "cv_predictions": self.tracker.n_alt_predictions,
                    "relocalized_frames": [r.index for r in self.records if r.event == "reloc"],
                    "segment_starts": [r.index for r in self.records if r.event == "new_segment"],
                    "odometry_frames": [r.index for r in self.records if r.event == "odometry"],

@@ -59,6 +59,7 @@ class Tracker:
         self.lost = False  # tracking failed; only relocalisation is tried until it succeeds or times out
         self.n_lost = 0  # failed relocalisation attempts since the loss (frames with keypoints with depth)
         self.n_relocalized = 0  # successful relocalisations (pose + local map tracked)
+        self.n_alt_predictions = 0  # frames tracked from the second prediction (track's T_wc_alt)
         self.local_kfs: list[KeyFrame] = []
         self.n_frames_lost_since_kf = 0
         # network depth x this = map units; changed by relocalisation when cfg.reloc_depth_rescale (System
@@ -195,7 +196,9 @@ class Tracker:
         return kf
 
     # ----------------------------------------------------------------------------------------- track
-    def track(self, f: Frame, T_wc_pred: np.ndarray) -> TrackResult:
+    def track(self, f: Frame, T_wc_pred: np.ndarray, T_wc_alt: np.ndarray | None = None) -> TrackResult:
+        """Track f from the predicted pose T_wc_pred; T_wc_alt: a second prediction (constant velocity beside the
+        pose network), used instead when the pose optimised from it keeps more of the last frame's matches."""
         cfg = self.cfg
         if self.ref_kf is None:
             if np.count_nonzero(f.depth_kp > 0) < self.segment_min_points:
@@ -212,23 +215,18 @@ class Tracker:
         f.T_wc = T_wc_pred.copy()
         if self.lost:
             return self._track_lost(f, T_wc_pred)
-        Xw_match = np.full((len(f), 3), np.nan)
-        # 1) matches from the last frame (its map points and temporary points from its depth)
-        n_last = self._match_last_frame(f, Xw_match, cfg.search_radius_last)
-        if n_last < cfg.min_matches_last:
+        # 1) the last frame's matches (its map points and temporary points from its depth), from the prediction
+        # whose optimised pose keeps more of them
+        Xw_match, n_last, n_inl_last = self._track_last_frame(f, T_wc_pred)
+        if T_wc_alt is not None:
+            keep = f.T_wc.copy(), f.mp.copy()
             f.mp[:] = -1
-            Xw_match[:] = np.nan
-            n_last = self._match_last_frame(f, Xw_match, 2 * cfg.search_radius_last)
-        if n_last >= cfg.last_min_optimize:
-            sel = np.flatnonzero(np.isfinite(Xw_match[:, 0]))
-            if cfg.depth_weight:
-                self._check_depth(f, Xw_match, sel)
-            T_cw, inl = self._optimize(f, Xw_match, sel)
-            if inl.sum() >= cfg.last_min_inliers:
-                f.T_wc = inv_T(T_cw)
-                out = sel[~inl]
-                f.mp[out] = -1
-                Xw_match[out] = np.nan
+            Xw_alt, n_alt, n_inl_alt = self._track_last_frame(f, T_wc_alt)
+            if n_inl_alt > n_inl_last:
+                Xw_match, n_last = Xw_alt, n_alt
+                self.n_alt_predictions += 1
+            else:
+                f.T_wc, f.mp = keep
         # 2) local map
         n_inl = self._track_local_map(f, Xw_match)
         tracked = n_inl >= cfg.min_inliers
@@ -262,6 +260,32 @@ class Tracker:
         self.last = f
         self._last_Xw = Xw_match
         return TrackResult(tracked, n_inl, n_last, new_kf, reinit, odometry=odometry)
+
+    def _track_last_frame(self, f: Frame, T_wc_pred: np.ndarray) -> tuple[np.ndarray, int, int]:
+        """f (no matches yet) matched to the last frame from T_wc_pred (the window widened x2 when fewer than
+        min_matches_last are found) and its pose optimised on them (kept with last_min_inliers inliers, the
+        outliers unmatched). Returns (world point per keypoint, NaN where unmatched; matches; inliers)."""
+        cfg = self.cfg
+        f.T_wc = T_wc_pred.copy()
+        Xw_match = np.full((len(f), 3), np.nan)
+        n_last = self._match_last_frame(f, Xw_match, cfg.search_radius_last)
+        if n_last < cfg.min_matches_last:
+            f.mp[:] = -1
+            Xw_match[:] = np.nan
+            n_last = self._match_last_frame(f, Xw_match, 2 * cfg.search_radius_last)
+        n_inl = 0
+        if n_last >= cfg.last_min_optimize:
+            sel = np.flatnonzero(np.isfinite(Xw_match[:, 0]))
+            if cfg.depth_weight:
+                self._check_depth(f, Xw_match, sel)
+            T_cw, inl = self._optimize(f, Xw_match, sel)
+            if inl.sum() >= cfg.last_min_inliers:
+                n_inl = int(inl.sum())
+                f.T_wc = inv_T(T_cw)
+                out = sel[~inl]
+                f.mp[out] = -1
+                Xw_match[out] = np.nan
+        return Xw_match, n_last, n_inl
 
     def _relocalize_odometry(self, f: Frame, Xw_match: np.ndarray) -> int:
         """A frame tracked by odometry in localisation mode: relocalise it against the saved map too (ORB-SLAM2
