@@ -81,9 +81,10 @@ def test_distinct_ids_equal_np_unique_of_the_valid_ids():
 
 
 def test_a_wrong_pose_network_is_checked_against_constant_velocity():
-    """A pose network that predicts 6 deg of yaw too much on every frame (a network on video unlike its training):
-    with motion_check_cv each frame is tracked from the constant-velocity prediction instead, and the run keeps
-    exact-depth accuracy, never lost; the choice is counted in stats.cv_predictions (none without the check)."""
+    """A pose network that predicts 6 deg of yaw too much on every frame (a network on video unlike its training).
+    motion_check_cv "never": its frames are lost (and relocalised); "lost": a frame it loses is tracked again from
+    constant velocity instead, "always": every frame is tracked from whichever keeps more matches. Both keep
+    exact-depth accuracy and are never lost; stats.cv_predictions counts the frames tracked from constant velocity."""
     from pseudo_rgbd.geometry.transforms import make_T, so3_exp
     from pseudo_rgbd.slam.motion_model import MotionModel
 
@@ -97,12 +98,14 @@ def test_a_wrong_pose_network_is_checked_against_constant_velocity():
     gt = seq.gt_poses()
     base = load_settings("indoor").slam.replace(local_mapping_thread=False, ba_process=False)
     out = {}
-    for check in (False, True):
+    for check in ("never", "lost", "always"):
         system = System(seq.camera, base.replace(motion_check_cv=check), SensorDepth(),
                         motion=MotionModel("pose_net", model=WrongPoseNet()))
         res = system.run(seq, progress=False)
-        out[check] = (res.stats["cv_predictions"], res.tracked.sum(), res.relocalizations,
+        out[check] = (res.stats["cv_predictions"], int(res.tracked.sum()), res.relocalizations,
                       _ate(res.poses[:, :3, 3], gt[:, :3, 3]))
-    assert out[False][0] == 0 and out[True][0] >= 35, out  # every frame after the first two (no velocity yet)
-    assert out[True][1] == 40 and out[True][2] == 0 and out[True][3] < 0.01, out
-    assert out[False][2] > 0, out  # without the check the wrong predictions lose tracking (relocalised: 2 here)
+    assert out["never"][0] == 0 and out["never"][2] > 0, out  # lost and relocalised (2 times here)
+    assert out["always"][0] >= 35, out  # every frame after the first two (no velocity yet)
+    assert 1 <= out["lost"][0] < out["always"][0], out  # only where the network's prediction lost the frame
+    for check in ("lost", "always"):
+        assert out[check][1] == 40 and out[check][2] == 0 and out[check][3] < 0.01, out

@@ -34,7 +34,7 @@ class SlamConfig:
     grid_cell: int = 32  # cell size (pixels at each level) of the spreading grid
     # --- motion model
     motion_model: str = "pose_net"  # "pose_net" (thesis eq. 3.11) or "constant_velocity"; pose_net falls back to CV
-    motion_check_cv: bool = False  # pose_net: also track the last frame from the constant-velocity prediction and keep the pose with more inliers
+    motion_check_cv: str = "lost"  # pose_net: "never"; "lost": a frame its prediction loses is tracked again from constant velocity before it counts as lost; "always": both on every frame, the pose with more last-frame inliers wins
     # --- tracking
     search_radius_last: float = 7.0  # window (px, x scale^level) for matches from the last frame (ORB-SLAM2 th=7)
     search_radius_local: float = 3.0  # window factor for local-map projection (ORB-SLAM2 RGB-D th=3)
@@ -108,6 +108,8 @@ class SlamConfig:
         cfg = fill_flat_dataclass(SlamConfig, d, source)
         if cfg.motion_model not in ("pose_net", "constant_velocity"):
             raise ConfigError(f"{source}: key 'motion_model': expected pose_net or constant_velocity")
+        if cfg.motion_check_cv not in ("never", "lost", "always"):
+            raise ConfigError(f"{source}: key 'motion_check_cv' = {cfg.motion_check_cv!r}: expected never, lost or always")
         for key, (ok, expected) in _VALID.items():
             if not ok(getattr(cfg, key)):
                 raise ConfigError(f"{source}: key '{key}' = {getattr(cfg, key)!r}: expected {expected}")

@@ -383,7 +383,7 @@ class System:
                 T_cv = self.motion.relative(None, None)  # constant velocity (identity with no velocity)
                 # the pose network's prediction, checked against constant velocity: on video unlike its training
                 # the network's motion can be wrong where the last frame's motion is not
-                T_alt = rigid(last.T_wc @ T_cv) if (T_rel is not None and cfg.motion_check_cv) else None
+                T_alt = rigid(last.T_wc @ T_cv) if (T_rel is not None and cfg.motion_check_cv != "never") else None
                 T_pred = rigid(last.T_wc @ (T_rel if T_rel is not None else T_cv))
             else:
                 T_pred = fd.pose_gt.copy() if (fd.pose_gt is not None and cfg.init_from_gt) else np.eye(4)

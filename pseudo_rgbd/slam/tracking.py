@@ -198,7 +198,8 @@ class Tracker:
     # ----------------------------------------------------------------------------------------- track
     def track(self, f: Frame, T_wc_pred: np.ndarray, T_wc_alt: np.ndarray | None = None) -> TrackResult:
         """Track f from the predicted pose T_wc_pred; T_wc_alt: a second prediction (constant velocity beside the
-        pose network), used instead when the pose optimised from it keeps more of the last frame's matches."""
+        pose network), tried when the first loses the frame (cfg.motion_check_cv "lost") or on every frame, the
+        pose that keeps more of the last frame's matches winning ("always")."""
         cfg = self.cfg
         if self.ref_kf is None:
             if np.count_nonzero(f.depth_kp > 0) < self.segment_min_points:
@@ -215,10 +216,11 @@ class Tracker:
         f.T_wc = T_wc_pred.copy()
         if self.lost:
             return self._track_lost(f, T_wc_pred)
-        # 1) the last frame's matches (its map points and temporary points from its depth), from the prediction
-        # whose optimised pose keeps more of them
+        # 1) the last frame's matches (its map points and temporary points from its depth); with "always", from the
+        # prediction whose optimised pose keeps more of them
         Xw_match, n_last, n_inl_last = self._track_last_frame(f, T_wc_pred)
-        if T_wc_alt is not None:
+        retry = T_wc_alt is not None and cfg.motion_check_cv == "lost"
+        if T_wc_alt is not None and cfg.motion_check_cv == "always":
             keep = f.T_wc.copy(), f.mp.copy()
             f.mp[:] = -1
             Xw_alt, n_alt, n_inl_alt = self._track_last_frame(f, T_wc_alt)
@@ -230,6 +232,13 @@ class Tracker:
         # 2) local map
         n_inl = self._track_local_map(f, Xw_match)
         tracked = n_inl >= cfg.min_inliers
+        if not tracked and retry:  # "lost": the second prediction before the frame counts as lost
+            f.mp[:] = -1
+            Xw_alt, n_alt, _ = self._track_last_frame(f, T_wc_alt)
+            n_alt_inl = self._track_local_map(f, Xw_alt)
+            if n_alt_inl >= cfg.min_inliers:
+                Xw_match, n_last, n_inl, tracked = Xw_alt, n_alt, n_alt_inl, True
+                self.n_alt_predictions += 1
         odometry = False
         if not tracked and self.localize and self._n_all_inliers >= cfg.min_inliers:
             # ORB-SLAM2's localisation mode (mbVO): where the saved map has too few points, go on from the last
