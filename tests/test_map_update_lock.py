@@ -26,9 +26,9 @@ def system():
     held = []
     track = s.tracker.track
 
-    def spy(f, T):  # is the update lock held by this (the tracking) thread while the frame is tracked?
+    def spy(f, T, T_alt=None):  # is the update lock held by this (the tracking) thread while the frame is tracked?
         held.append(s.map.update_lock._is_owned())
-        return track(f, T)
+        return track(f, T, T_alt)
 
     s.tracker.track = spy
     s.run(list(seq), progress=False, prefetch=0)
