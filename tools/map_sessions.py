@@ -27,7 +27,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-from pseudo_rgbd.eval.ate import align_trajectory, associate  # noqa: E402
+from pseudo_rgbd.eval.ate import ate  # noqa: E402
 from pseudo_rgbd.io.trajectory import Trajectory, read_tum  # noqa: E402
 from pseudo_rgbd.paths import data_dir  # noqa: E402
 
@@ -44,21 +44,14 @@ def run(args: list[str]) -> dict:
     return json.loads((out / "run.json").read_text())
 
 
-def _pairs(gt: Trajectory, est: Trajectory) -> tuple[np.ndarray, np.ndarray]:
-    i, j = associate(gt, est)
-    return gt.poses[i, :3, 3], est.poses[j, :3, 3]
-
-
 def ate_with(S: np.ndarray, gt: Trajectory, est: Trajectory) -> float:
     """RMSE (m) of est against gt after the similarity S (x_gt ~ S x_est, from another run) instead of its own."""
-    y, x = _pairs(gt, est)
-    p = x @ S[:3, :3].T + S[:3, 3]
-    return float(np.sqrt(np.mean(np.sum((p - y) ** 2, axis=1))))
+    return float(ate(gt, est, transform=S)["rmse"])
 
 
 def align(gt: Trajectory, est: Trajectory, kind: str) -> np.ndarray:
-    i, j = associate(gt, est)
-    return align_trajectory(Trajectory(est.stamps[j], est.poses[j]), Trajectory(gt.stamps[i], gt.poses[i]), kind)[1]
+    """The similarity that aligns est onto gt (x_gt ~ S x_est)."""
+    return ate(gt, est, align=kind)["transform"]
 
 
 def localize_row(out: Path, seq: str, depth: list[str], kind: str) -> dict:

@@ -261,15 +261,26 @@ def _run(args, item: Item, out: Path, cores: int) -> bool:
     if rc is None:
         return True
     if rc == 0 and args.map_frames and not args.localize:
-        with open(run_dir / "export.log", "w") as log:
-            rc = subprocess.call([sys.executable, "-m", "pseudo_rgbd", "map", "export", str(_map_dir(run_dir)),
-                                  "--format", "tum", "--out", str(run_dir / "joint")], stdout=log,
-                                 stderr=subprocess.STDOUT)
-        if rc != 0:
-            (run_dir / "bench.json").unlink(missing_ok=True)
-            print(f"[bench] {item.name}: map export failed (exit {rc}, {run_dir / 'export.log'})", file=sys.stderr)
-            return False
+        return _export_joint(item, run_dir, _mapping_dir(out / "runs", item))
     return _ran_ok(item, run_dir, rc)
+
+
+def _export_joint(item: Item, run_dir: Path, mapping: Path) -> bool:
+    """run_dir/joint/: the joint map's frames of both sessions (`map export --format tum`) and their ground truth
+    (the mapping session's, then the second's). False (the session marked unfinished) if the export failed."""
+    from ..io.trajectory import Trajectory, read_tum, write_tum
+
+    with open(run_dir / "export.log", "w") as log:
+        rc = subprocess.call([sys.executable, "-m", "pseudo_rgbd", "map", "export", str(_map_dir(run_dir)),
+                              "--format", "tum", "--out", str(run_dir / "joint")], stdout=log, stderr=subprocess.STDOUT)
+    if rc != 0:
+        (run_dir / "bench.json").unlink(missing_ok=True)
+        print(f"[bench] {item.name}: map export failed (exit {rc}, {run_dir / 'export.log'})", file=sys.stderr)
+        return False
+    gt1, gt2 = read_tum(_ground_truth(mapping, item)), read_tum(_ground_truth(run_dir, item))
+    write_tum(run_dir / "joint" / "groundtruth.tum",
+              Trajectory(np.concatenate([gt1.stamps, gt2.stamps]), np.concatenate([gt1.poses, gt2.poses])))
+    return True
 
 
 def _run_stream(args, item: Item, run_dir: Path, cmd: list[str], env: dict, cores: int) -> bool:
@@ -368,12 +379,13 @@ def _kitti_row(args, item: Item, out: Path) -> dict:
     return row
 
 
-def _folder_metrics(ref_path: Path, est_path: Path, align: str) -> dict:
+def _folder_metrics(ref_path: Path, est_path: Path, align: str, transform: np.ndarray | None = None) -> dict:
+    """ATE (est aligned with ``align``, or moved by ``transform``: eval.ate.ate) and RPE of est against ref."""
     from ..eval.ate import ate, rpe
     from ..io.trajectory import read_tum
 
     ref, est = read_tum(ref_path), read_tum(est_path)
-    a = ate(ref, est, align=align)
+    a = ate(ref, est, align=align, transform=transform)
     r = rpe(ref, est, align=align)
     return {"ate": a["rmse"], "ate_pairs": a["pairs"], "scale": a["scale"], "rpe_trans": r["trans"]["rmse"],
             "rpe_rot": r["rot"]["rmse"], "_xyz": (a["ref"].positions, a["est_aligned"].positions)}
@@ -392,28 +404,17 @@ def _folder_row(args, item: Item, out: Path) -> dict:
     align = "se3" if args.depth == "sensor" else "sim3"
     if not args.map_frames:
         return {"name": item.name, "align": align, **_folder_metrics(gt_path, run_dir / "trajectory.tum", align)}
-    from ..eval.ate import align_trajectory, associate, error_statistics
-    from ..io.trajectory import Trajectory, read_tum, write_tum
+    if not args.localize:  # both sessions' frames of the joint map (_run exported them)
+        m = _folder_metrics(run_dir / "joint" / "groundtruth.tum", run_dir / "joint" / "trajectory.tum", align)
+        return {"name": item.name, "align": f"{align}, both sessions", **m}
+    from ..eval.ate import ate
+    from ..io.trajectory import read_tum
 
     mapping = _mapping_dir(out / "runs", item)
-    gt1, est1 = read_tum(_ground_truth(mapping, item)), read_tum(mapping / "trajectory.tum")
-    if args.localize:  # the mapping session's alignment for both sessions
-        i, j = associate(gt1, est1)
-        _, S, _ = align_trajectory(est1.subset(j), gt1.subset(i), align)
-        gt, est = read_tum(gt_path), read_tum(run_dir / "trajectory.tum")
-        i, j = associate(gt, est)
-        x = est.subset(j).positions
-        err = np.linalg.norm(x @ S[:3, :3].T + S[:3, 3] - gt.subset(i).positions, axis=1)
-        m = _folder_metrics(gt_path, run_dir / "trajectory.tum", align)  # RPE; its ATE is its own alignment's
-        m.update(ate=error_statistics(err)["rmse"], ate_pairs=int(len(err)), scale=float(np.cbrt(np.linalg.det(
-            S[:3, :3]))), _xyz=(gt.subset(i).positions, x @ S[:3, :3].T + S[:3, 3]))
-        m["mapping_ate"] = _folder_metrics(mapping / "groundtruth.tum", mapping / "trajectory.tum", align)["ate"]
-        return {"name": item.name, "align": f"{align} of the mapping session", **m}
-    gt2 = read_tum(gt_path)
-    joint = run_dir / "joint" / "groundtruth.tum"
-    write_tum(joint, Trajectory(np.concatenate([gt1.stamps, gt2.stamps]), np.concatenate([gt1.poses, gt2.poses])))
-    m = _folder_metrics(joint, run_dir / "joint" / "trajectory.tum", align)
-    return {"name": item.name, "align": f"{align}, both sessions", **m}
+    first = ate(read_tum(_ground_truth(mapping, item)), read_tum(mapping / "trajectory.tum"), align=align)
+    # the localising session scored with the mapping session's alignment (one alignment for both)
+    m = _folder_metrics(gt_path, run_dir / "trajectory.tum", align, transform=first["transform"])
+    return {"name": item.name, "align": f"{align} of the mapping session", **m, "mapping_ate": first["rmse"]}
 
 
 # ----------------------------------------------------------------------------- the peer (ORB-SLAM3)

@@ -88,10 +88,9 @@ def align_trajectory(est: Trajectory, ref: Trajectory, align: str = "se3") -> tu
     """
     if align not in ALIGNMENTS:
         raise TrajectoryError(f"--align '{align}': expected one of {', '.join(ALIGNMENTS)}")
-    poses = est.poses.copy()
     S = np.eye(4)
     if align == "none":
-        return Trajectory(est.stamps.copy(), poses), S, 1.0
+        return Trajectory(est.stamps.copy(), est.poses.copy()), S, 1.0
     x, y = est.positions, ref.positions
     if len(x) < 2 or _degenerate(x) or _degenerate(y):
         raise TrajectoryError(
@@ -99,15 +98,18 @@ def align_trajectory(est: Trajectory, ref: Trajectory, align: str = "se3") -> tu
         )
     R, t, s = umeyama(x, y, with_scale=align in ("sim3", "scale"))
     if align == "scale":
-        poses[:, :3, 3] *= s
-        S[:3, :3] *= s
-    else:
-        poses[:, :3, 3] *= s
-        A = np.eye(4)
-        A[:3, :3], A[:3, 3] = R, t
-        poses = A @ poses
-        S[:3, :3], S[:3, 3] = s * R, t
-    return Trajectory(est.stamps.copy(), poses), S, float(s)
+        R, t = np.eye(3), np.zeros(3)
+    S[:3, :3], S[:3, 3] = s * R, t
+    return apply_similarity(est, R, t, s), S, float(s)
+
+
+def apply_similarity(est: Trajectory, R: np.ndarray, t: np.ndarray, s: float) -> Trajectory:
+    """est moved by the similarity x -> s R x + t (positions scaled, then rotated and shifted; rotations rotated)."""
+    poses = est.poses.copy()
+    poses[:, :3, 3] *= s
+    A = np.eye(4)
+    A[:3, :3], A[:3, 3] = R, t
+    return Trajectory(est.stamps.copy(), A @ poses)
 
 
 def _degenerate(p: np.ndarray) -> bool:
@@ -143,8 +145,11 @@ def check_association(pairs: int, n_ref: int, n_est: int, max_diff: float) -> No
 
 
 def ate(ref: Trajectory, est: Trajectory, align: str = "se3", max_diff: float = 0.01,
-        offset: float = 0.0) -> dict:
+        offset: float = 0.0, transform: np.ndarray | None = None) -> dict:
     """Absolute trajectory error (evo APE, translation part) of est against ref, metres.
+
+    transform: a 4x4 similarity (x_ref ~= S x_est, another trajectory's "transform", e.g. the run that built a map)
+    applied instead of aligning est itself (align is then not used).
 
     Returns {"rmse","mean","median","std","min","max","sse","pairs","scale"} plus, for plots and
     further use: "errors" (pairs,) m, "ref" and "est_aligned" (associated Trajectory pair),
@@ -155,7 +160,12 @@ def ate(ref: Trajectory, est: Trajectory, align: str = "se3", max_diff: float = 
     i_ref, i_est = associate(ref, est, max_diff, offset)
     check_association(len(i_ref), len(ref), len(est), max_diff)
     ref_m, est_m = ref.subset(i_ref), est.subset(i_est)
-    est_a, S, s = align_trajectory(est_m, ref_m, align)
+    if transform is None:
+        est_a, S, s = align_trajectory(est_m, ref_m, align)
+    else:
+        S = np.asarray(transform, dtype=np.float64)
+        s = float(np.cbrt(np.linalg.det(S[:3, :3])))
+        est_a = apply_similarity(est_m, S[:3, :3] / s, S[:3, 3], s)
     err = np.linalg.norm(est_a.positions - ref_m.positions, axis=1)
     out = error_statistics(err)
     out.update(pairs=int(len(err)), scale=s, errors=err, ref=ref_m, est_aligned=est_a, transform=S)

@@ -106,10 +106,6 @@ class SlamConfig:
     @staticmethod
     def from_dict(d: dict, source: str = "config") -> "SlamConfig":
         cfg = fill_flat_dataclass(SlamConfig, d, source)
-        if cfg.motion_model not in ("pose_net", "constant_velocity"):
-            raise ConfigError(f"{source}: key 'motion_model': expected pose_net or constant_velocity")
-        if cfg.motion_check_cv not in ("never", "lost", "always"):
-            raise ConfigError(f"{source}: key 'motion_check_cv' = {cfg.motion_check_cv!r}: expected never, lost or always")
         for key, (ok, expected) in _VALID.items():
             if not ok(getattr(cfg, key)):
                 raise ConfigError(f"{source}: key '{key}' = {getattr(cfg, key)!r}: expected {expected}")
@@ -137,6 +133,10 @@ def _at_least(lo):
     return lambda x: x >= lo
 
 
+def _one_of(*values):
+    return lambda x: x in values
+
+
 def _above(lo):
     return lambda x: x > lo
 
@@ -147,6 +147,8 @@ def _within(lo, hi):
 
 # value ranges of SlamConfig keys (others: any value of their type); checked by SlamConfig.from_dict
 _VALID = {
+    "motion_model": (_one_of("pose_net", "constant_velocity"), "pose_net or constant_velocity"),
+    "motion_check_cv": (_one_of("never", "lost", "always"), "never, lost or always"),
     "tracking_width": (lambda x: x == 0 or x >= 64, "0 (native) or a width of at least 64 pixels"),
     "bf": (_above(0), "a positive baseline x fx"), "sensor_bf": (_at_least(0), "0 (= bf) or a positive baseline x fx"),
     "th_depth": (_above(0), "a positive factor"), "min_depth": (_at_least(0), "a depth >= 0"),

@@ -222,7 +222,6 @@ class Tracker:
         retry = T_wc_alt is not None and cfg.motion_check_cv == "lost"
         if T_wc_alt is not None and cfg.motion_check_cv == "always":
             keep = f.T_wc.copy(), f.mp.copy()
-            f.mp[:] = -1
             Xw_alt, n_alt, n_inl_alt = self._track_last_frame(f, T_wc_alt)
             if n_inl_alt > n_inl_last:
                 Xw_match, n_last = Xw_alt, n_alt
@@ -233,7 +232,6 @@ class Tracker:
         n_inl = self._track_local_map(f, Xw_match)
         tracked = n_inl >= cfg.min_inliers
         if not tracked and retry:  # "lost": the second prediction before the frame counts as lost
-            f.mp[:] = -1
             Xw_alt, n_alt, _ = self._track_last_frame(f, T_wc_alt)
             n_alt_inl = self._track_local_map(f, Xw_alt)
             if n_alt_inl >= cfg.min_inliers:
@@ -271,11 +269,12 @@ class Tracker:
         return TrackResult(tracked, n_inl, n_last, new_kf, reinit, odometry=odometry)
 
     def _track_last_frame(self, f: Frame, T_wc_pred: np.ndarray) -> tuple[np.ndarray, int, int]:
-        """f (no matches yet) matched to the last frame from T_wc_pred (the window widened x2 when fewer than
-        min_matches_last are found) and its pose optimised on them (kept with last_min_inliers inliers, the
+        """f's matches (any earlier ones dropped) to the last frame from T_wc_pred (the window widened x2 when fewer
+        than min_matches_last are found) and its pose optimised on them (kept with last_min_inliers inliers, the
         outliers unmatched). Returns (world point per keypoint, NaN where unmatched; matches; inliers)."""
         cfg = self.cfg
         f.T_wc = T_wc_pred.copy()
+        f.mp[:] = -1
         Xw_match = np.full((len(f), 3), np.nan)
         n_last = self._match_last_frame(f, Xw_match, cfg.search_radius_last)
         if n_last < cfg.min_matches_last:
