@@ -59,3 +59,43 @@ def test_keyframes_created_during_a_global_ba_follow_its_correction():
         for k in m.good_keyframes():
             np.testing.assert_array_equal(k.T_wc, after[k.id])
     s.finish()
+
+
+class _ExactAsNet(SensorDepth):
+    name = "net"  # the exact depth, treated as network depth (the final BA is for network depth only)
+
+
+def _run_with_a_bent_keyframe(final_ba: bool):
+    """A synthetic room (exact depth as network depth, inline, no loops) with one keyframe in the middle turned
+    off its solved pose by 1 degree just before finish(): (that keyframe's pose after finish, its solved pose,
+    the result). (A rotation: network depth is weighted weakly in BA, so on this slow path the 2D terms
+    alone pin a keyframe's orientation, its position hardly.)"""
+    seq = synth.generate("room", 60, 320, 240)
+    cfg = load_settings("indoor").slam.replace(local_mapping_thread=False, final_ba=final_ba)
+    s = System(seq.camera, cfg, _ExactAsNet(cfg.depth_scale), loop_closing=False)
+    assert s.cfg.final_ba == final_ba
+    for fd in seq:
+        s.process(fd)
+    with s.map.lock:
+        kfs = sorted(s.map.good_keyframes(), key=lambda k: k.id)
+        assert len(kfs) >= 8 and all(k.segment == 0 for k in kfs)
+        kf = kfs[len(kfs) // 2]
+        solved = kf.T_wc.copy()
+        kf.T_wc = kf.T_wc @ make_T(so3_exp([0.0, np.deg2rad(1.0), 0.0]), [0.0, 0.0, 0.0])
+    res = s.finish()
+    with s.map.lock:
+        return kf.T_wc.copy(), solved, res
+
+
+def _offset_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.degrees(rotation_angle(a[:3, :3].T @ b[:3, :3])))
+
+
+def test_the_final_ba_refits_the_whole_map_at_the_end_of_a_run():
+    after, solved, res = _run_with_a_bent_keyframe(final_ba=True)
+    kept, solved_off, res_off = _run_with_a_bent_keyframe(final_ba=False)
+    assert res.stats["global_ba_runs"] == res_off.stats["global_ba_runs"] + 1
+    assert _offset_deg(kept, solved_off) > 0.99  # without it the keyframe stays where it was turned
+    assert _offset_deg(after, solved) < 0.2  # the BA turns it back onto its observations
+    seq = synth.generate("room", 2, 320, 240)
+    assert not System(seq.camera, load_settings("indoor").slam, SensorDepth(), loop_closing=False).cfg.final_ba

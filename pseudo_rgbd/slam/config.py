@@ -85,6 +85,7 @@ class SlamConfig:
     ba_window: int = 10  # covisible keyframes optimised by local BA (the rest that see the points are fixed)
     ba_iterations: int = 10  # Levenberg-Marquardt iterations of local BA
     global_ba_max_points: int = 20000  # cap on the points of the BA over a whole map segment after a loop
+    final_ba: bool = True  # network depth: at the end of a run (not --localize), one BA over every keyframe of the current map segment (off for sensor depth)
     global_ba_follow_points: int = 20  # a keyframe made during a global BA follows the solved points it sees (>= this)
     ba_max_points: int = 3000  # cap on the points in one local BA (the most observed kept)
     ba_depth_sigma: float = 1.0  # local BA, network depth: sigma of the uR (depth) row = this x the level sigma (>1: trust less)

@@ -199,7 +199,7 @@ class System:
         bf = cfg.sensor_bf if (sensor and cfg.sensor_bf > 0) else cfg.bf
         if sensor:  # metric sensor depth: its own trust in local BA, no rescaling, tracked poses kept
             cfg = cfg.replace(ba_depth_sigma=cfg.sensor_ba_depth_sigma, reloc_depth_rescale=False, depth_weight=False,
-                              refine_frames=False)
+                              refine_frames=False, final_ba=False)
             self.cfg = cfg
         self.bf = bf * self.sx
         self.th_depth_m = cfg.th_depth * bf / camera.fx  # ThDepth * b: depth units
@@ -554,6 +554,14 @@ class System:
             self.local_mapping.finish()
             self.closer.finish()
             self.global_ba.join()
+        if not interrupted and self.cfg.final_ba and self.cfg.local_mapping and not self.tracker.localize:
+            # one BA over the current segment (counted in stats global_ba_runs / global_ba_s): on 7-Scenes with
+            # models/7scenes it took the ATE of 6 runs from 0.043-0.060 m to 0.039-0.043 m (docs/RESULTS.md)
+            with self.map.lock:
+                last = max((k for k in self.map.keyframes.values() if not k.bad
+                            and k.segment == self.tracker.segment), key=lambda k: k.id, default=None)
+            if last is not None:
+                self.local_mapping.global_ba(last, self.closer.epoch)
         if self.ba_process is not None:  # last: nothing can use it any more (a later BA solves in this process)
             self.ba_process.close()
             self.ba_process = self.local_mapping.ba_process = None
