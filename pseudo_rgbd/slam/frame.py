@@ -98,7 +98,7 @@ class Frame:
     @property
     def grid(self) -> KeypointGrid:
         if self._grid is None:
-            self._grid = KeypointGrid(self.uv)
+            self._grid = KeypointGrid(self.uv, octave=self.octave)
         return self._grid
 
     @property

@@ -284,7 +284,7 @@ class LocalMapping:
         q = MatchQuery(uv, ur, pts.desc[ids], cfg.fuse_radius * scales,
                        lvl - 1, lvl + 1)
         if getattr(kf, "_grid", None) is None:
-            kf._grid = KeypointGrid(kf.uv)
+            kf._grid = KeypointGrid(kf.uv, octave=kf.octave)
         qi, ki, _ = search_by_projection(q, kf._grid, kf.octave, kf.desc, kf.ur, np.ones(len(kf.uv), bool),
                                          cfg.match_th_low, None)
         n_new = 0

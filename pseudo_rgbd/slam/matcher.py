@@ -17,47 +17,85 @@ _BIG = 1.0e6  # key stride of one row band (> image width + any radius)
 
 
 class KeypointGrid:
-    """Keypoints (N,2) sorted by (row band, u) for window queries."""
+    """Keypoints (N,2) sorted by (row band, u) for window queries; with their octaves (N,) also by
+    (octave, row band of level_band px, u), so a query only meets the keypoints of its allowed levels (a
+    taller band: fewer binary searches, more pairs for the |dv| test; 128 px was the fastest on 7-Scenes)."""
 
-    def __init__(self, uv: np.ndarray, band: float = 16.0):
+    def __init__(self, uv: np.ndarray, band: float = 16.0, octave: np.ndarray | None = None,
+                 level_band: float = 128.0):
         self.uv = np.asarray(uv, dtype=np.float64)
         self.band = float(band)
         b = np.floor(self.uv[:, 1] / band)
         key = b * _BIG + self.uv[:, 0]
         self.order = np.argsort(key, kind="stable")
         self.skey = key[self.order]
+        self.rank = np.empty(len(self.uv), np.int64)  # each keypoint's position in (row band, u) order
+        self.rank[self.order] = np.arange(len(self.uv))
+        self.octave = None
+        if octave is not None and len(self.uv):
+            self.octave = np.asarray(octave, dtype=np.int64)
+            self.level_band = float(level_band)
+            b = np.floor(self.uv[:, 1] / self.level_band)
+            self.b0, self.n_bands = float(b.min()), int(b.max() - b.min()) + 1
+            self.n_levels = int(self.octave.max()) + 1
+            lkey = (self.octave * self.n_bands + (b - self.b0)) * _BIG + self.uv[:, 0]
+            self.lorder = np.argsort(lkey, kind="stable")
+            self.lskey = lkey[self.lorder]
 
     def window_pairs(self, q_uv: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """All (query index, keypoint index) with |du| <= r and |dv| <= r."""
+        """All (query index, keypoint index) with |du| <= r and |dv| <= r, grouped by query (each query's
+        keypoints in (row band, u) order)."""
         n = len(q_uv)
         if n == 0 or len(self.uv) == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
         r = np.broadcast_to(np.asarray(radius, dtype=np.float64), (n,))
         qu, qv = q_uv[:, 0], q_uv[:, 1]
         b_lo = np.floor((qv - r) / self.band)
-        b_hi = np.floor((qv + r) / self.band)
-        span = b_hi - b_lo  # bands after the first one that each query's window reaches
-        nb = int(span.max()) + 1
-        q_all, lo_all, cnt_all = [], [], []
-        qidx = np.arange(n)
-        for o in range(nb):
-            sel = qidx if o == 0 else qidx[span >= o]  # only the queries whose window reaches band b_lo + o
-            b = b_lo[sel] + o
-            lo = np.searchsorted(self.skey, b * _BIG + qu[sel] - r[sel], "left")
-            hi = np.searchsorted(self.skey, b * _BIG + qu[sel] + r[sel], "right")
-            c = hi - lo
-            m = c > 0
-            q_all.append(sel[m]); lo_all.append(lo[m]); cnt_all.append(c[m])
-        q = np.concatenate(q_all); lo = np.concatenate(lo_all); cnt = np.concatenate(cnt_all)
+        nband = (np.floor((qv + r) / self.band) - b_lo).astype(np.int64) + 1  # row bands each window reaches
+        # one (query, band) row per band of each window: two binary searches over all of them at once
+        qb = np.repeat(np.arange(n), nband)
+        first = np.cumsum(nband) - nband
+        b = b_lo[qb] + (np.arange(len(qb)) - np.repeat(first, nband))
+        lo = np.searchsorted(self.skey, b * _BIG + (qu - r)[qb], "left")
+        cnt = np.searchsorted(self.skey, b * _BIG + (qu + r)[qb], "right") - lo
         total = int(cnt.sum())
         if total == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        qi = np.repeat(q, cnt)
-        starts = np.cumsum(cnt) - cnt
-        off = np.arange(total) - np.repeat(starts, cnt)
+        qi = np.repeat(qb, cnt)
+        off = np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
         ki = self.order[np.repeat(lo, cnt) + off]
-        dv = np.abs(self.uv[ki, 1] - qv[qi])
-        keep = dv <= r[qi]
+        keep = np.abs(self.uv[ki, 1] - qv[qi]) <= r[qi]
+        return qi[keep], ki[keep]
+
+
+    def window_level_pairs(self, q_uv: np.ndarray, radius: np.ndarray, level_lo: np.ndarray,
+                           level_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """window_pairs restricted to keypoints with octave in [level_lo, level_hi] of their query (needs the
+        octaves), grouped by query; the same pairs as window_pairs then that level test, in another order."""
+        n = len(q_uv)
+        if n == 0 or self.octave is None:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        r = np.broadcast_to(np.asarray(radius, dtype=np.float64), (n,))
+        qu, qv = q_uv[:, 0], q_uv[:, 1]
+        l_lo = np.maximum(np.asarray(level_lo, np.int64), 0)
+        n_lvl = np.maximum(np.minimum(np.asarray(level_hi, np.int64), self.n_levels - 1) - l_lo + 1, 0)
+        b_lo = np.maximum(np.floor((qv - r) / self.level_band), self.b0)
+        n_b = np.maximum(np.minimum(np.floor((qv + r) / self.level_band), self.b0 + self.n_bands - 1) - b_lo + 1,
+                         0).astype(np.int64)
+        rows = n_lvl * n_b  # one (query, level, band) row each, all searched at once
+        qr = np.repeat(np.arange(n), rows)
+        j = np.arange(len(qr)) - np.repeat(np.cumsum(rows) - rows, rows)
+        nb = n_b[qr]
+        base = ((l_lo[qr] + j // nb) * self.n_bands + (b_lo[qr] + j % nb - self.b0)) * _BIG
+        lo = np.searchsorted(self.lskey, base + (qu - r)[qr], "left")
+        cnt = np.searchsorted(self.lskey, base + (qu + r)[qr], "right") - lo
+        total = int(cnt.sum())
+        if total == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        qi = np.repeat(qr, cnt)
+        off = np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        ki = self.lorder[np.repeat(lo, cnt) + off]
+        keep = np.abs(self.uv[ki, 1] - qv[qi]) <= r[qi]
         return qi[keep], ki[keep]
 
 
@@ -85,11 +123,15 @@ def search_by_projection(q: MatchQuery, grid: KeypointGrid, kp_octave: np.ndarra
     keypoints with depth (finite kp_ur) a right coordinate within the radius of the predicted one.
     Accepted: distance <= th_dist and (ratio test) best < ratio x second best when on the same level.
     """
-    qi, ki = grid.window_pairs(q.uv, q.radius)
+    if grid.octave is not None:
+        qi, ki = grid.window_level_pairs(q.uv, q.radius, q.level_lo, q.level_hi)
+        ok = kp_free[ki]
+    else:
+        qi, ki = grid.window_pairs(q.uv, q.radius)
+        lvl = kp_octave[ki]
+        ok = (lvl >= q.level_lo[qi]) & (lvl <= q.level_hi[qi]) & kp_free[ki]
     if len(qi) == 0:
         return qi, ki, np.zeros(0, np.int64)
-    lvl = kp_octave[ki]
-    ok = (lvl >= q.level_lo[qi]) & (lvl <= q.level_hi[qi]) & kp_free[ki]
     ur_k = kp_ur[ki]
     ur_q = q.ur[qi]
     has = np.isfinite(ur_k) & np.isfinite(ur_q)
@@ -98,7 +140,8 @@ def search_by_projection(q: MatchQuery, grid: KeypointGrid, kp_octave: np.ndarra
     if len(qi) == 0:
         return qi, ki, np.zeros(0, np.int64)
     d = hamming(q.desc[qi], kp_desc[ki])
-    order = np.lexsort((d, qi))
+    # by query, then distance, then the keypoint's (row band, u) position (one integer key)
+    order = np.argsort((qi * 257 + d) * max(len(grid.rank), 1) + grid.rank[ki])
     qi, ki, d = qi[order], ki[order], d[order]
     first = np.r_[True, qi[1:] != qi[:-1]]
     fi = np.flatnonzero(first)
