@@ -39,9 +39,9 @@ def test_the_level_aware_window_search_finds_the_same_pairs():
                 q.uv, q.radius, q.level_lo, q.level_hi)
             got = list(zip(qi2.tolist(), ki2.tolist()))
             assert len(got) == len(set(got)) and set(got) == expected, (seed, band)
-        # and the window test itself: every pair inside its square window
-        d = np.abs(uv[ki] - q.uv[qi])
-        assert (d <= q.radius[qi, None]).all() and len(expected) > 1000
+        # and the plain search itself against brute force: every keypoint inside each query's square window
+        inside = (np.abs(uv[None, :, :] - q.uv[:, None, :]) <= q.radius[:, None, None]).all(axis=2)
+        assert set(zip(qi.tolist(), ki.tolist())) == set(zip(*np.nonzero(inside))) and len(expected) > 1000
 
 
 def test_matches_do_not_depend_on_the_window_search():

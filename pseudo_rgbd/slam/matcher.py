@@ -67,7 +67,6 @@ class KeypointGrid:
         keep = np.abs(self.uv[ki, 1] - qv[qi]) <= r[qi]
         return qi[keep], ki[keep]
 
-
     def window_level_pairs(self, q_uv: np.ndarray, radius: np.ndarray, level_lo: np.ndarray,
                            level_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """window_pairs restricted to keypoints with octave in [level_lo, level_hi] of their query (needs the

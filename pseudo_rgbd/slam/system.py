@@ -555,8 +555,8 @@ class System:
             self.closer.finish()
             self.global_ba.join()
         if not interrupted and self.cfg.final_ba and self.cfg.local_mapping and not self.tracker.localize:
-            # one BA over the current segment (counted in stats global_ba_runs / global_ba_s): on 7-Scenes with
-            # models/7scenes it took the ATE of 6 runs from 0.043-0.060 m to 0.039-0.043 m (docs/RESULTS.md)
+            # one BA over the current segment (counted in stats global_ba_runs / global_ba_s); 7-Scenes with
+            # models/7scenes, 6 runs alternating: ATE 0.039-0.043 m against 0.043-0.060 m without (docs/RESULTS.md)
             with self.map.lock:
                 last = max((k for k in self.map.keyframes.values() if not k.bad
                             and k.segment == self.tracker.segment), key=lambda k: k.id, default=None)
