@@ -54,18 +54,8 @@ class KeypointGrid:
         nband = (np.floor((qv + r) / self.band) - b_lo).astype(np.int64) + 1  # row bands each window reaches
         # one (query, band) row per band of each window: two binary searches over all of them at once
         qb = np.repeat(np.arange(n), nband)
-        first = np.cumsum(nband) - nband
-        b = b_lo[qb] + (np.arange(len(qb)) - np.repeat(first, nband))
-        lo = np.searchsorted(self.skey, b * _BIG + (qu - r)[qb], "left")
-        cnt = np.searchsorted(self.skey, b * _BIG + (qu + r)[qb], "right") - lo
-        total = int(cnt.sum())
-        if total == 0:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        qi = np.repeat(qb, cnt)
-        off = np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        ki = self.order[np.repeat(lo, cnt) + off]
-        keep = np.abs(self.uv[ki, 1] - qv[qi]) <= r[qi]
-        return qi[keep], ki[keep]
+        b = b_lo[qb] + _index_in_group(nband)
+        return self._rows_pairs(self.skey, self.order, b * _BIG, qb, qu, qv, r)
 
     def window_level_pairs(self, q_uv: np.ndarray, radius: np.ndarray, level_lo: np.ndarray,
                            level_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -83,19 +73,28 @@ class KeypointGrid:
                          0).astype(np.int64)
         rows = n_lvl * n_b  # one (query, level, band) row each, all searched at once
         qr = np.repeat(np.arange(n), rows)
-        j = np.arange(len(qr)) - np.repeat(np.cumsum(rows) - rows, rows)
+        j = _index_in_group(rows)
         nb = n_b[qr]
         base = ((l_lo[qr] + j // nb) * self.n_bands + (b_lo[qr] + j % nb - self.b0)) * _BIG
-        lo = np.searchsorted(self.lskey, base + (qu - r)[qr], "left")
-        cnt = np.searchsorted(self.lskey, base + (qu + r)[qr], "right") - lo
-        total = int(cnt.sum())
-        if total == 0:
+        return self._rows_pairs(self.lskey, self.lorder, base, qr, qu, qv, r)
+
+    def _rows_pairs(self, skey: np.ndarray, order: np.ndarray, base: np.ndarray, qr: np.ndarray, qu: np.ndarray,
+                    qv: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(query, keypoint) pairs of search rows: row k is query qr[k]'s keys base[k] + [u - r, u + r] in the
+        sorted keys skey (keypoint order ``order``), then |dv| <= r."""
+        lo = np.searchsorted(skey, base + (qu - r)[qr], "left")
+        cnt = np.searchsorted(skey, base + (qu + r)[qr], "right") - lo
+        if int(cnt.sum()) == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
         qi = np.repeat(qr, cnt)
-        off = np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        ki = self.lorder[np.repeat(lo, cnt) + off]
+        ki = order[np.repeat(lo, cnt) + _index_in_group(cnt)]
         keep = np.abs(self.uv[ki, 1] - qv[qi]) <= r[qi]
         return qi[keep], ki[keep]
+
+
+def _index_in_group(counts: np.ndarray) -> np.ndarray:
+    """0..c-1 for each group of c consecutive elements (counts (G,) >= 0): the position within its group."""
+    return np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
 
 
 @dataclass
