@@ -60,6 +60,9 @@ PUBLISHED_TRAJECTORIES = (("ORB-SLAM2 stereo", "orbslam2-stereo-kitti", "6dof"),
                           ("DF-VO stereo", "dfvo-stereo-kitti", "6dof"))  # trajectories/FOLDER/NN.txt
 
 
+_SELF = [sys.executable, "-m", "pseudo_rgbd"]  # this package as a child process
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser("bench", help="run and evaluate a benchmark (KITTI odometry, TUM RGB-D, 7-Scenes)",
                               description=__doc__.split("\n\n")[1])
@@ -185,8 +188,13 @@ def _finished(args, folder: Path, cmd: list[str], output: str) -> bool:
         if done.get("command") == cmd and done.get("rc") == 0 and (folder / output).is_file():
             return True
     folder.mkdir(parents=True, exist_ok=True)
-    mark.unlink(missing_ok=True)
+    _unmark(folder)
     return False
+
+
+def _unmark(folder: Path) -> None:
+    """Remove folder's bench mark: what ran there counts as unfinished (runs again)."""
+    (folder / "bench.json").unlink(missing_ok=True)
 
 
 def _call(args, label: str, argv: list[str], folder: Path, cmd: list[str], output: str, log_name: str,
@@ -247,17 +255,17 @@ def _run(args, item: Item, out: Path, cores: int) -> bool:
     if args.map_frames:
         mapping = _mapping_dir(out / "runs", item)
         cmd = _run_command(args, item, mapping, frames=args.map_frames)
-        rc = _call(args, f"[bench] {item.name} (mapping session): pseudo-rgbd", [sys.executable, "-m", "pseudo_rgbd",
-                   *cmd], mapping, cmd, "trajectory.tum", "run.log", env, cores=cores)
+        rc = _call(args, f"[bench] {item.name} (mapping session): pseudo-rgbd", [*_SELF, *cmd], mapping, cmd,
+                   "trajectory.tum", "run.log", env, cores=cores)
         if rc is not None and not _ran_ok(item, mapping, rc):
             return False
         if rc is not None:
-            (run_dir / "bench.json").unlink(missing_ok=True)  # a new map: the session in it runs again
+            _unmark(run_dir)  # a new map: the session in it runs again
     cmd = _run_command(args, item, run_dir)
     if args.stream:
         return _run_stream(args, item, run_dir, cmd, env, cores)
-    rc = _call(args, f"[bench] {item.name}: pseudo-rgbd", [sys.executable, "-m", "pseudo_rgbd", *cmd], run_dir, cmd,
-               "trajectory.tum", "run.log", env, cores=cores)
+    rc = _call(args, f"[bench] {item.name}: pseudo-rgbd", [*_SELF, *cmd], run_dir, cmd, "trajectory.tum", "run.log",
+               env, cores=cores)
     if rc is None:
         return True
     if rc == 0 and args.map_frames and not args.localize:
@@ -271,10 +279,10 @@ def _export_joint(item: Item, run_dir: Path, mapping: Path) -> bool:
     from ..io.trajectory import Trajectory, read_tum, write_tum
 
     with open(run_dir / "export.log", "w") as log:
-        rc = subprocess.call([sys.executable, "-m", "pseudo_rgbd", "map", "export", str(_map_dir(run_dir)),
-                              "--format", "tum", "--out", str(run_dir / "joint")], stdout=log, stderr=subprocess.STDOUT)
+        rc = subprocess.call([*_SELF, "map", "export", str(_map_dir(run_dir)), "--format", "tum", "--out",
+                              str(run_dir / "joint")], stdout=log, stderr=subprocess.STDOUT)
     if rc != 0:
-        (run_dir / "bench.json").unlink(missing_ok=True)
+        _unmark(run_dir)
         print(f"[bench] {item.name}: map export failed (exit {rc}, {run_dir / 'export.log'})", file=sys.stderr)
         return False
     gt1, gt2 = read_tum(_ground_truth(mapping, item)), read_tum(_ground_truth(run_dir, item))
@@ -296,6 +304,7 @@ def _run_stream(args, item: Item, run_dir: Path, cmd: list[str], env: dict, core
     if _finished(args, run_dir, cmd, "groundtruth.tum"):
         return True
     seq = open_sequence(item.input, frames=args.frames, calib=args.calib)
+    seq.read_depth = False  # the stream serves colour only
     gt = seq.gt_poses()
     if gt is None:
         raise SequenceError(f"{item.input}: no ground truth to score the stream against")
@@ -303,16 +312,15 @@ def _run_stream(args, item: Item, run_dir: Path, cmd: list[str], env: dict, core
     write_plain_yaml(seq.camera, cam)
     with MjpegServer([fd.image for fd in seq], args.stream) as server:
         argv = _run_command(args, item, run_dir, stream=(server.url, cam))
-        rc = _call(args, f"[bench] {item.name}: served at {server.url}, pseudo-rgbd",
-                   [sys.executable, "-m", "pseudo_rgbd", *argv], run_dir, cmd, "trajectory.tum", "run.log", env,
-                   cores=cores)
+        rc = _call(args, f"[bench] {item.name}: served at {server.url}, pseudo-rgbd", [*_SELF, *argv], run_dir, cmd,
+                   "trajectory.tum", "run.log", env, cores=cores)
     if rc != 0:
         return _ran_ok(item, run_dir, rc)
     info = json.loads((run_dir / "run.json").read_text())
     est = read_tum(run_dir / "trajectory.tum")
     kept = sorted(set(range(len(gt))) - set(info["dropped_frames"]))
     if info["input_frames"] != len(gt) or len(kept) != len(est):
-        (run_dir / "bench.json").unlink(missing_ok=True)
+        _unmark(run_dir)
         raise SequenceError(f"{run_dir / 'run.json'}: {info['input_frames']} frames arrived, {len(est)} poses for "
                             f"{len(kept)} frames not dropped; expected the {len(gt)} frames served, one pose each")
     write_tum(run_dir / "groundtruth.tum", Trajectory(est.stamps, gt[kept]))
