@@ -44,3 +44,13 @@ def exit_with_parent(parent_pid: int | None = None, poll_s: float = PARENT_POLL_
     t = threading.Thread(target=watch, name="exit-with-parent", daemon=True)
     t.start()
     return t
+
+
+PARENT_ENV = "PSEUDO_RGBD_PARENT_PID"  # set for a child `pseudo-rgbd run` (run --adapt's SLAM pass): its parent's pid
+
+
+def exit_with_parent_from_env() -> threading.Thread | None:
+    """exit_with_parent for a process started with PARENT_ENV in its environment (a run started by another run);
+    None otherwise."""
+    pid = os.environ.get(PARENT_ENV)
+    return exit_with_parent(int(pid)) if pid and pid.isdigit() else None

@@ -110,3 +110,19 @@ def test_kill_9_during_adapt_resumes_and_stays_within_the_budget(video, tmp_path
     rec = json.loads((out / "adapted_model" / "adapt.json").read_text())
     assert rec["iterations"] > killed_at >= 100 and rec["stop_reason"] == "max_minutes"
     assert rec["train_s"] <= budget_min * 60 + 5  # training seconds over both starts (elapsed kept in the checkpoint)
+
+
+def test_adapt_in_run_learns_the_depth_of_a_first_slam_pass(video, tmp_path):
+    """A budget with room for the SLAM pass (its share: 40 %): the pass maps the input with the model being adapted,
+    and the adaptation learns the depths of the map's points beside the photometric loss."""
+    out = tmp_path / "run"
+    assert _run(video, out, "--adapt", "0.5") == 0
+    rec = json.loads((out / "run.json").read_text())["adapt"]
+    assert rec["slam_pass"] is True and rec["sparse_frames"] >= 5  # of the 16 frames (7-10 tracked by the pass)
+    assert 0 < rec["slam_pass_s"] <= 0.4 * 30 + 2 and rec["iterations"] >= 1
+    work = next(out.glob("adapt_work-*"))
+    assert (work / "slam_pass" / "sparse_depth.npz").is_file() and (work / "slam_pass" / "map" / "map.json").is_file()
+    records = [json.loads(x) for x in (work / "metrics.jsonl").read_text().splitlines()]
+    assert any(r.get("depth_sup", 0) > 0 for r in records)  # the sparse depth loss was learnt
+    meta = json.loads((out / "adapted_model" / "model.json").read_text())
+    assert meta["training"]["config"]["data"]["sparse_depth"].endswith("sparse_depth.npz")

@@ -146,6 +146,9 @@ def run(args) -> int:
     from ..observers import make_observers
     from ..slam.system import System
 
+    from ..procs import exit_with_parent_from_env
+
+    exit_with_parent_from_env()  # a run started by another run (run --adapt's SLAM pass) does not outlive it
     if args.rerun_url and args.rerun != "connect":
         raise ConfigError(f"--rerun-url {args.rerun_url}: only used with --rerun connect (got --rerun {args.rerun})")
     seq, live = _open_input(args)
@@ -272,8 +275,15 @@ def _model(args, seq, cfg, out: Path):
         out.mkdir(parents=True, exist_ok=True)
         print(f"[adapt] adapting {model_dir} to {args.input} within {args.adapt:g} min", file=sys.stderr)
         try:
+            init = model_dir
+
+            def slam_pass(work: Path, minutes: float):
+                from .slam_pass import SHARE, sparse_targets
+
+                return sparse_targets(args, init, work, SHARE * minutes * 60.0)
+
             model_dir, adapt_info = adapt_cached(args.input, model_dir, out / "adapted_model", args.adapt,
-                                                 calib=args.calib, frames=args.frames)
+                                                 calib=args.calib, frames=args.frames, slam_pass=slam_pass)
         except ModelError as e:
             raise ModelError(f"--adapt: model {model_dir}: {e}") from None
         print(f"[adapt] {'reused' if adapt_info['reused'] else 'wrote'} {model_dir} "

@@ -53,20 +53,29 @@ def _any_size_input(init: str | Path, input_path: str, frames: str | None, calib
     return fit_input_size((int(meta["input_width"]), int(meta["input_height"])), cam.width, cam.height)
 
 
+SPARSE_WEIGHT = 1.0  # weight of the sparse SLAM-depth loss beside the photometric one (train.depth_sup_weight)
+SPARSE_LAMBDA = 1.0  # its scale invariance (1: each image's scale is free; the SLAM map's units are not metres)
+def default_work_dir(out: str | Path) -> Path:
+    """adapt's checkpoint folder for the model folder ``out`` when --work-dir is not given."""
+    return Path("runs") / f"adapt-{Path(out).name}"
+
+
 EXPORT_RESERVE_S = 20.0  # of adapt's budget, kept for the ONNX export and its check (measured 5-15 s here)
 
 
 def adapt(input_path: str, init: str, out: str, minutes: float, calib: str | None = None, frames: str | None = None,
           skip: int | None = None, lr: float | None = None, work_dir: str | None = None, device: str | None = None,
-          overrides=()) -> tuple[TrainResult, dict]:
+          overrides=(), sparse_depth: str | Path | None = None) -> tuple[TrainResult, dict]:
     """Fine-tune ``init`` on ``input_path`` and export to ``out``; (result, model.json). Reading the frames counts
     toward ``minutes``: training stops EXPORT_RESERVE_S before the budget's end (after at least one iteration),
-    and never trains longer than ``minutes`` summed over resumes."""
+    and never trains longer than ``minutes`` summed over resumes. sparse_depth: an .npz of sparse depth targets
+    from a SLAM pass over the input (sparse_depth.py), learnt beside the photometric loss with the scale-free
+    log loss (weight SPARSE_WEIGHT)."""
     if not (minutes > 0 and math.isfinite(minutes)):  # the budget is the only stop (max_iterations is unbounded)
         raise ConfigError(f"adapt --minutes {minutes}: expected a time budget above 0 minutes")
     deadline = time.monotonic() + max(0.0, minutes * 60.0 - EXPORT_RESERVE_S)
     base = init_config(init)
-    work = work_dir or str(Path("runs") / f"adapt-{Path(out).name}")
+    work = work_dir or str(default_work_dir(out))
     ov = ["data.kind=sequence", f"data.path={input_path}", f"data.calib={calib or 'none'}",
           f"data.frames={frames or 'none'}", "data.val_path=none", "data.val_frames=none",
           f"train.max_minutes={minutes}", "train.max_iterations=100000000", f"train.out_dir={work}",
@@ -74,6 +83,9 @@ def adapt(input_path: str, init: str, out: str, minutes: float, calib: str | Non
           "train.pose_source=net"]  # no labels on the user's video: self-supervised, whatever the init used
     if skip is not None:
         ov.append(f"data.skip={skip}")
+    if sparse_depth:  # the map's multi-view depths teach shape; the scale stays the photometric loss's
+        ov += [f"data.sparse_depth={sparse_depth}", f"train.depth_sup_weight={SPARSE_WEIGHT}",
+               f"train.depth_sup_lambda={SPARSE_LAMBDA}"]
     size = _any_size_input(init, input_path, frames, calib)
     if size is not None:  # an any-size model adapts at the size it will run the input at (its aspect ratio)
         ov += [f"data.width={size[0]}", f"data.height={size[1]}"]
@@ -102,19 +114,23 @@ def _stamp(path: str | Path) -> list | None:
 
 def adapt_cached(input_path: str, init: str | Path, out: str | Path, minutes: float, calib: str | None = None,
                  frames: str | None = None, work_dir: str | Path | None = None,
-                 device: str | None = None) -> tuple[Path, dict]:
+                 device: str | None = None, slam_pass=None) -> tuple[Path, dict]:
     """``adapt`` for ``run --adapt``: fine-tune ``init`` on the input unless ``out`` already holds a model
     adapted on the same input, frames, calibration, init model and budget (then it is reused as it is; a changed
     input file or init model is adapted again).
 
     An interrupted adaptation resumes from its checkpoint folder (one per input, init, frames, calibration and
     budget) and raises KeyboardInterrupt without recording the half-trained model as done.
+    slam_pass: a callable (folder, minutes) -> (sparse-depth .npz or None, seconds it took) (``run --adapt``'s
+    first SLAM pass over the input, given the budget; its time counts toward ``minutes``), whose targets the
+    adaptation learns too.
     Returns (model folder, record); the record (``out/adapt.json``) says what was trained and how long.
     """
     out = Path(out)
     want = {"input": str(Path(input_path).resolve()), "init": str(Path(init).resolve()), "minutes": float(minutes),
             "frames": frames, "calib": str(Path(calib).resolve()) if calib else None,
-            "input_stamp": _stamp(input_path), "init_stamp": _stamp(Path(init) / "weights.pt")}
+            "input_stamp": _stamp(input_path), "init_stamp": _stamp(Path(init) / "weights.pt"),
+            "slam_pass": slam_pass is not None}
     rec_path = out / ADAPT_RECORD
     if rec_path.is_file() and (out / "model.json").is_file():
         try:
@@ -128,12 +144,20 @@ def adapt_cached(input_path: str, init: str | Path, out: str | Path, minutes: fl
         key = hashlib.sha1(json.dumps(want, sort_keys=True).encode())
         work_dir = out.parent / f"adapt_work-{key.hexdigest()[:8]}"
     t0 = time.perf_counter()
-    res, _ = adapt(input_path, str(init), str(out), minutes, calib=calib, frames=frames, work_dir=str(work_dir),
-                   device=device)
+    sparse, n_sparse, pass_s = None, 0, 0.0
+    if slam_pass is not None:
+        sparse, pass_s = slam_pass(Path(work_dir) / "slam_pass", minutes)
+        if sparse is not None:
+            from .sparse_depth import load_sparse_depth
+
+            n_sparse = len(load_sparse_depth(sparse))
+    res, _ = adapt(input_path, str(init), str(out), max(minutes - pass_s / 60.0, 1e-3), calib=calib, frames=frames,
+                   work_dir=str(work_dir), device=device, sparse_depth=sparse)
     if res.stop_reason == "signal":
         raise KeyboardInterrupt(f"adaptation interrupted at iteration {res.iteration}; run again to resume it")
     rec = {**want, "iterations": int(res.iteration), "stop_reason": res.stop_reason,
-           "samples_per_s": round(float(res.samples_per_s), 3), "train_s": round(float(res.elapsed_s), 1)}
+           "samples_per_s": round(float(res.samples_per_s), 3), "train_s": round(float(res.elapsed_s), 1),
+           "slam_pass_s": round(pass_s, 1), "sparse_frames": n_sparse}
     tmp = rec_path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(rec, indent=2) + "\n")
     tmp.replace(rec_path)

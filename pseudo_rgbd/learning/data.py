@@ -201,7 +201,7 @@ class FrameStore:
 
 
 def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(), desc: str = "",
-                preload: bool = True, teacher=None, teacher_indices=None, sup_indices=()) -> FrameStore:
+                preload: bool = True, teacher=None, teacher_indices=None, sup_indices=(), sparse=None) -> FrameStore:
     """Decode the source frames ``indices`` of ``seq`` once, undistort, resize to (width, height).
 
     preload=False keeps only grayscale half-size thumbnails (for the static filter) and GT depths; the
@@ -209,7 +209,8 @@ def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(
     teacher (v3, a ``teacher.Teacher``): its map of each frame in ``teacher_indices`` (default: all) is
     computed on the source frame, undistorted and resized like the image and stored in ``pseudo``.
     sup_indices: frames whose sensor / exact depth is kept at the training size in ``sup`` (depth supervision;
-    SequenceError when such a frame has no depth).
+    SequenceError when such a frame has no depth). sparse (a ``sparse_depth.SparseDepth``): those frames take their
+    depth from it instead (no points: an all-zero map, not supervised).
     """
     cam0 = seq.camera
     if cam0 is None:
@@ -257,7 +258,9 @@ def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(
                 depths[row] = d.astype(np.float32)
             if not preload:  # validation targets stay in memory (few)
                 thumbs[("img", i)] = img
-        if i in sup_indices:
+        if i in sup_indices and sparse is not None:
+            sup[row] = sparse.depth_map(i, width, height)
+        elif i in sup_indices:
             if fr.depth is None:
                 raise SequenceError(f"{seq.path}: frame {fr.index} has no depth (data.depth_supervision needs the "
                                     "depth of every training target; set it only on sources with depth)")
@@ -511,9 +514,15 @@ def _sequence_sets(seq: Sequence, train_spec, val_spec, cfg: TrainConfig, teache
     if tr_sn:
         need = {j for s in tr_sn for j in s}
         targets = {s[1] for s in tr_sn}
+        sparse = None
+        if d.sparse_depth:
+            from .sparse_depth import load_sparse_depth
+
+            sparse = load_sparse_depth(resolve_path(d.sparse_depth))
         tr_store = load_frames(seq, need, d.width, d.height, desc="train frames", preload=d.preload,
                                teacher=teacher, teacher_indices=targets if teacher else None,
-                               sup_indices=targets if d.depth_supervision else ())
+                               sup_indices=targets if (d.depth_supervision or sparse is not None) else (),
+                               sparse=sparse)
     if va_sn:
         need = {j for s in va_sn for j in s}
         va_store = load_frames(seq, need, d.width, d.height, depth_indices=[s[1] for s in va_sn], desc="val frames")

@@ -264,3 +264,39 @@ def check_compatible(saved: SavedMap, camera: Camera, vocabulary: dict, depth: s
                         f"run uses {(model or {}).get('path')}: its depth scale may differ (relocalisation rescales "
                         "the depth to the map)")
     return warnings
+
+
+# ------------------------------------------------------------------------------------- sparse depth targets
+def sparse_depth_targets(saved: SavedMap, min_obs: int = 3, session: int = -1) -> dict:
+    """Label-free sparse depth of every tracked frame of a session (``run --adapt``'s targets,
+    learning/sparse_depth.py): the map points of the frame's reference keyframe (its first unculled ancestor)
+    that at least ``min_obs`` keyframes observe, projected with the frame's pose. Returns {source index: (uv (n,2)
+    pixels of the saved camera, undistorted, at its tracking size, z (n,) camera depth in map units)}."""
+    m, cam = saved.map, saved.camera
+    s = saved.sessions[session]
+    poses = session_poses(m, s)
+    pts = m.points
+    n = pts.n
+    good = ~pts.bad[:n] & (np.fromiter((len(o) for o in pts.obs[:n]), np.int64, n) >= min_obs)
+    out = {}
+    for r, (kid, tracked) in enumerate(zip(s.ref_kf.tolist(), s.tracked.tolist())):
+        kf = m.keyframes.get(int(kid)) if kid >= 0 else None
+        while kf is not None and kf.bad and kf.parent is not None:
+            kf = m.keyframes.get(kf.parent)
+        if not tracked or kf is None or kf.bad:
+            continue
+        ids = kf.mp[kf.mp >= 0]
+        ids = ids[good[ids]]
+        if len(ids) == 0:
+            continue
+        T = np.linalg.inv(poses[r])
+        Xc = pts.pos[ids] @ T[:3, :3].T + T[:3, 3]
+        z = Xc[:, 2]
+        front = z > 1e-6
+        u = cam.fx * Xc[front, 0] / z[front] + cam.cx
+        v = cam.fy * Xc[front, 1] / z[front] + cam.cy
+        inside = (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+        if inside.any():
+            out[int(s.index[r])] = (np.stack([u[inside], v[inside]], 1).astype(np.float32),
+                                    z[front][inside].astype(np.float32))
+    return out

@@ -21,7 +21,7 @@ from .system import TIMING_KEYS, SlamObserver, SlamResult
 RUN_FORMAT = "pseudo-rgbd-run"
 # 1: no format fields, stats.observer_errors; 2: format fields, errors; 3: map, stats.odometry_frames; 4: stats
 # points_triangulated, frames_refined, refine_s; 5: preset, config {preset, slam, loop, dense, viz} (docs/OUTPUTS.md)
-RUN_FORMAT_VERSION = 6
+RUN_FORMAT_VERSION = 7
 JOURNAL_NAME = "trajectory.partial.tum"
 
 
