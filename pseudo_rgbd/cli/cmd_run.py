@@ -144,9 +144,8 @@ def run(args) -> int:
     from ..io.live import RealtimeSequence
     from ..slam.run_outputs import JOURNAL_NAME, PoseJournal, write_outputs
     from ..observers import make_observers
-    from ..slam.system import System
-
     from ..procs import exit_with_parent_from_env
+    from ..slam.system import System
 
     exit_with_parent_from_env()  # a run started by another run (run --adapt's SLAM pass) does not outlive it
     if args.rerun_url and args.rerun != "connect":

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from ..procs import PARENT_ENV
 
-SHARE = 0.4  # of the --adapt budget, at most, for the SLAM pass (7-Scenes' 1000 frames take about 50 s)
+SHARE = 0.4  # of the --adapt budget, at most, for the SLAM pass (7-Scenes' 1000 frames took 25-34 s)
 MIN_OBS = 3  # a map point is a target when at least this many keyframes observe it (placed by BA from 2D too;
 # 7-Scenes with models/synthetic: median-scaled AbsRel of the targets 0.079 with 3, 0.113 with 2, the network 0.137)
 MIN_OBS_SHORT = 2  # ... or this many, when MIN_OBS leaves half the tracked frames without targets (short clips)

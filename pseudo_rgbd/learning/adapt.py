@@ -55,6 +55,8 @@ def _any_size_input(init: str | Path, input_path: str, frames: str | None, calib
 
 SPARSE_WEIGHT = 1.0  # weight of the sparse SLAM-depth loss beside the photometric one (train.depth_sup_weight)
 SPARSE_LAMBDA = 1.0  # its scale invariance (1: each image's scale is free; the SLAM map's units are not metres)
+
+
 def default_work_dir(out: str | Path) -> Path:
     """adapt's checkpoint folder for the model folder ``out`` when --work-dir is not given."""
     return Path("runs") / f"adapt-{Path(out).name}"
