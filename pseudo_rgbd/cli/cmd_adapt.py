@@ -44,14 +44,11 @@ def run(args) -> int:
 
     minutes, sparse = args.minutes, None
     if args.sparse_depth == "auto" and (Path(args.init) / "depth.onnx").is_file() and 0 < minutes < math.inf:
-        import argparse
-
         from .slam_pass import SHARE, sparse_targets
 
-        ns = argparse.Namespace(input=args.input, calib=args.calib, frames=args.frames, config=None, motion=None,
-                                preset="auto", set=[], no_loop=False, deterministic=False)
+        flags = [x for flag, v in (("--calib", args.calib), ("--frames", args.frames)) if v for x in (flag, v)]
         work = Path(args.work_dir or default_work_dir(args.out)) / "slam_pass"
-        sparse, seconds = sparse_targets(ns, Path(args.init), work, SHARE * minutes * 60.0)
+        sparse, seconds, _ = sparse_targets(args.input, Path(args.init), work, SHARE * minutes * 60.0, flags)
         minutes = max(minutes - seconds / 60.0, 1e-3)
     elif args.sparse_depth not in ("auto", "none"):
         sparse = args.sparse_depth

@@ -277,9 +277,9 @@ def _model(args, seq, cfg, out: Path):
             init = model_dir
 
             def slam_pass(work: Path, minutes: float):
-                from .slam_pass import SHARE, sparse_targets
+                from .slam_pass import SHARE, run_flags, sparse_targets
 
-                return sparse_targets(args, init, work, SHARE * minutes * 60.0)
+                return sparse_targets(args.input, init, work, SHARE * minutes * 60.0, run_flags(args))
 
             model_dir, adapt_info = adapt_cached(args.input, model_dir, out / "adapted_model", args.adapt,
                                                  calib=args.calib, frames=args.frames, slam_pass=slam_pass)

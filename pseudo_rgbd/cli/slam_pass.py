@@ -9,6 +9,7 @@ write its map, then raises it again), and it exits by itself when the run's proc
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -26,22 +27,26 @@ MIN_PASS_S = 10.0  # a smaller share is no pass at all (starting a run takes sec
 STOP_WAIT_S = 60.0  # after SIGINT, seconds the pass gets to write its map before it is killed
 
 
-def slam_pass_command(args, model_dir: Path, work: Path) -> list[str]:
-    """The child `pseudo-rgbd run` of the pass: the run's input, calibration, frames, settings, motion model, loop
-    closing and --deterministic."""
-    cmd = [sys.executable, "-m", "pseudo_rgbd", "run", str(args.input), "--model", str(model_dir),
-           "--out", str(work / "run"), "--save-map", str(work / "map"), "--no-dense", "--rerun", "off",
-           "--no-progress"]
+def run_flags(args) -> list[str]:
+    """The `run` options of ``args`` (a parsed `run` command line) that the pass repeats: calibration, frames,
+    settings, motion model, loop closing and --deterministic."""
+    flags = []
     for flag, value in (("--calib", args.calib), ("--frames", args.frames), ("--config", args.config),
                         ("--motion", args.motion)):
         if value:
-            cmd += [flag, str(value)]
-    cmd += [flag for flag, on in (("--no-loop", args.no_loop), ("--deterministic", args.deterministic)) if on]
+            flags += [flag, str(value)]
+    flags += [flag for flag, on in (("--no-loop", args.no_loop), ("--deterministic", args.deterministic)) if on]
     if args.preset != "auto":
-        cmd += ["--preset", args.preset]
+        flags += ["--preset", args.preset]
     if args.set:
-        cmd += ["--set", *args.set]
-    return cmd
+        flags += ["--set", *args.set]
+    return flags
+
+
+def slam_pass_command(input_path, model_dir: Path, work: Path, flags: list[str]) -> list[str]:
+    """The child `pseudo-rgbd run` of the pass, with the run options ``flags``."""
+    return [sys.executable, "-m", "pseudo_rgbd", "run", str(input_path), "--model", str(model_dir), "--out",
+            str(work / "run"), "--save-map", str(work / "map"), "--no-dense", "--rerun", "off", "--no-progress", *flags]
 
 
 def _stop(p: subprocess.Popen) -> None:
@@ -55,27 +60,30 @@ def _stop(p: subprocess.Popen) -> None:
             p.wait()
 
 
-def sparse_targets(args, model_dir: Path, work: Path, budget_s: float) -> tuple[Path | None, float]:
-    """Run the pass (at most budget_s seconds) into ``work`` and write work/sparse_depth.npz. Returns (its path, or
-    None when the pass left no map: too short a budget, or it failed, said on stderr; the seconds the pass took).
-    A finished pass in ``work`` is reused with the seconds it took then (a resumed adaptation counts it once)."""
+def sparse_targets(input_path, model_dir: Path, work: Path, budget_s: float, flags: list[str]
+                   ) -> tuple[Path | None, float, int]:
+    """Run the pass (at most budget_s seconds, with the run options ``flags``) into ``work`` and write
+    work/sparse_depth.npz. Returns (its path, or None when the pass left no map: too short a budget, or it failed,
+    said on stderr; the seconds the pass took; the frames with targets). A finished pass in ``work`` is reused with
+    the seconds it took then (work/pass.json: a resumed adaptation counts it once)."""
     from ..learning.sparse_depth import save_sparse_depth
     from ..slam.map_io import MANIFEST, load_map, sparse_depth_targets
 
-    npz, spent = work / "sparse_depth.npz", work / "seconds.txt"
-    if npz.is_file() and spent.is_file():
-        return npz, float(spent.read_text())
+    npz, record = work / "sparse_depth.npz", work / "pass.json"
+    if npz.is_file() and record.is_file():
+        done = json.loads(record.read_text())
+        return npz, float(done["seconds"]), int(done["frames"])
     if budget_s < MIN_PASS_S:
         print(f"[adapt] no SLAM pass ({budget_s:.0f} s of the budget is too short): adapting without sparse depth",
               file=sys.stderr)
-        return None, 0.0
+        return None, 0.0, 0
     work.mkdir(parents=True, exist_ok=True)
     log = work / "run.log"
     t0 = time.monotonic()
     with open(log, "w") as f:
         # in the run's process group: a terminal's Ctrl-C and a kill of the group reach it too; it exits by itself
         # when this process dies (procs.PARENT_ENV)
-        p = subprocess.Popen(slam_pass_command(args, model_dir, work), stdout=f, stderr=subprocess.STDOUT,
+        p = subprocess.Popen(slam_pass_command(input_path, model_dir, work, flags), stdout=f, stderr=subprocess.STDOUT,
                              env={**os.environ, PARENT_ENV: str(os.getpid())})
         try:
             p.wait(budget_s)
@@ -89,7 +97,7 @@ def sparse_targets(args, model_dir: Path, work: Path, budget_s: float) -> tuple[
         tail = log.read_text(errors="replace").strip().splitlines()[-1:] if log.is_file() else []
         print(f"[adapt] SLAM pass left no map ({'; '.join(tail) or 'no output'}): adapting without sparse depth",
               file=sys.stderr)
-        return None, time.monotonic() - t0
+        return None, time.monotonic() - t0, 0
     saved = load_map(work / "map")
     frames = sparse_depth_targets(saved, MIN_OBS)
     tracked = int(saved.sessions[-1].tracked.sum())
@@ -99,6 +107,6 @@ def sparse_targets(args, model_dir: Path, work: Path, budget_s: float) -> tuple[
     save_sparse_depth(npz, cam.width, cam.height, frames)
     n = sum(len(z) for _, z in frames.values())
     seconds = time.monotonic() - t0
-    spent.write_text(f"{seconds:.3f}\n")
+    record.write_text(json.dumps({"seconds": round(seconds, 3), "frames": len(frames), "points": n}) + "\n")
     print(f"[adapt] SLAM pass: {len(frames)} frames with {n} sparse depths ({seconds:.0f} s)", file=sys.stderr)
-    return npz, seconds
+    return npz, seconds, len(frames)

@@ -123,7 +123,8 @@ def adapt_cached(input_path: str, init: str | Path, out: str | Path, minutes: fl
 
     An interrupted adaptation resumes from its checkpoint folder (one per input, init, frames, calibration and
     budget) and raises KeyboardInterrupt without recording the half-trained model as done.
-    slam_pass: a callable (folder, minutes) -> (sparse-depth .npz or None, seconds it took) (``run --adapt``'s
+    slam_pass: a callable (folder, minutes) -> (sparse-depth .npz or None, seconds it took, frames with targets)
+    (``run --adapt``'s
     first SLAM pass over the input, given the budget; its time counts toward ``minutes``), whose targets the
     adaptation learns too.
     Returns (model folder, record); the record (``out/adapt.json``) says what was trained and how long.
@@ -148,11 +149,7 @@ def adapt_cached(input_path: str, init: str | Path, out: str | Path, minutes: fl
     t0 = time.perf_counter()
     sparse, n_sparse, pass_s = None, 0, 0.0
     if slam_pass is not None:
-        sparse, pass_s = slam_pass(Path(work_dir) / "slam_pass", minutes)
-        if sparse is not None:
-            from .sparse_depth import load_sparse_depth
-
-            n_sparse = len(load_sparse_depth(sparse))
+        sparse, pass_s, n_sparse = slam_pass(Path(work_dir) / "slam_pass", minutes)
     res, _ = adapt(input_path, str(init), str(out), max(minutes - pass_s / 60.0, 1e-3), calib=calib, frames=frames,
                    work_dir=str(work_dir), device=device, sparse_depth=sparse)
     if res.stop_reason == "signal":

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import ConfigError
+from ..geometry.transforms import apply_T, inv_T
 from ..io.trajectory import write_atomic
 from .keyframe import KeyFrame
 from .map import Map
@@ -289,14 +290,8 @@ def sparse_depth_targets(saved: SavedMap, min_obs: int = 3, session: int = -1) -
         ids = ids[good[ids]]
         if len(ids) == 0:
             continue
-        T = np.linalg.inv(poses[r])
-        Xc = pts.pos[ids] @ T[:3, :3].T + T[:3, 3]
-        z = Xc[:, 2]
-        front = z > 1e-6
-        u = cam.fx * Xc[front, 0] / z[front] + cam.cx
-        v = cam.fy * Xc[front, 1] / z[front] + cam.cy
-        inside = (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
-        if inside.any():
-            out[int(s.index[r])] = (np.stack([u[inside], v[inside]], 1).astype(np.float32),
-                                    z[front][inside].astype(np.float32))
+        uv, z = cam.project(apply_T(inv_T(poses[r]), pts.pos[ids]))
+        ok = (z > 1e-6) & np.all((uv >= 0) & (uv < (cam.width, cam.height)), axis=1)
+        if ok.any():
+            out[int(s.index[r])] = (uv[ok].astype(np.float32), z[ok].astype(np.float32))
     return out
