@@ -29,10 +29,9 @@ from .io.frame import FrameData
 from .paths import MODELS_DIR, resolve_model_dir
 
 DATASET_MODELS = {"KittiSequence": "kitti", "SevenScenesSequence": "7scenes"}  # reader -> its dataset's model
-# every other input (videos, image folders, TUM folders, live cameras, this API): the model that tracks unseen video
-# best so far. The general candidate of configs/train/general.yaml did not beat models/7scenes on the synthetic
-# fast-rotation handheld (0.374 against 0.212 deg/frame) nor on KITTI 07 (11.7 against 5.4 m), so it is not shipped.
-GENERAL_MODEL = "7scenes"
+# every other input (videos, image folders, TUM folders, live cameras, this API): models/general
+# (configs/train/general.yaml: real and generated video of many cameras, 7-Scenes depth kept by self-distillation)
+GENERAL_MODEL = "general"
 
 
 def default_model_dir(seq=None) -> Path:

@@ -16,7 +16,10 @@ from pseudo_rgbd.slam.system import System
 
 def test_keyframes_created_during_a_global_ba_follow_its_correction():
     seq = synth.generate("room", 100, 320, 240).select("0:100:2")
-    cfg = load_settings("indoor").slam.replace(local_mapping_thread=False)
+    # odometry keyframes off: with them, frames 70 and 80 (lost and relocalised without) become keyframes whose local
+    # BAs move the snapshot's keyframes by about 3 cm before the "global BA" is applied, and a keyframe that follows
+    # its parent's correction then rightly differs from G @ its pose by that much; this test needs a still window
+    cfg = load_settings("indoor").slam.replace(local_mapping_thread=False, odometry_keyframe=False)
     s = System(seq.camera, cfg, SensorDepth(cfg.depth_scale), loop_closing=True)
     frames = list(seq)
     for fd in frames[:25]:

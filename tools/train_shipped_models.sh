@@ -2,7 +2,8 @@
 # Train, export and evaluate the shipped models one after the other (one training at a time: the CPU is small).
 #   tools/train_shipped_models.sh [NAME ...]      (default: 7scenes-v1 7scenes kitti synthetic; also 7scenes-v3;
 #   7scenes (V2) and 7scenes-v3 reuse the stage 1 of a 7scenes-v1 step when there is one; 7scenes-v3 is taught by
-#   models/7scenes (train 7scenes first), or TEACHER=model.onnx TEACHER_OUTPUT=inverse_depth|depth)
+#   models/7scenes (train 7scenes first), or TEACHER=model.onnx TEACHER_OUTPUT=inverse_depth|depth; general
+#   starts from and is taught by models/7scenes too)
 # Each step resumes: rerunning after an interruption (even kill -9) continues from runs/NAME/last.ckpt, and a
 # finished run (time budget spent) only re-exports. Logs: runs/NAME/train.log, runs/NAME/metrics.jsonl.
 # Outputs: models/NAME/{depth.onnx,pose.onnx,model.json,weights.pt,train_config.yaml,metrics.jsonl}
@@ -73,6 +74,19 @@ for name in "${names[@]}"; do
     $PY -m pseudo_rgbd eval depth --model models/7scenes-v1 --data "${PSEUDO_RGBD_DATA:-../shared/data}/7scenes-redkitchen" \
       --frames 800:1000:5 --max-depth 10 --json models/7scenes-v1/eval_depth_800-1000-5.json --threads 1 \
       | tee "runs/$name/eval_depth.txt"
+  fi
+  if [ "$name" = general ]; then  # what it saw and what it never saw, in words beside the training config
+    $PY - <<'PYEOF'
+import json
+p = "models/general/model.json"
+m = json.load(open(p))
+m["trained_on"] = ("7-Scenes redkitchen frames 0-799 (self-supervised, plus the depth models/7scenes predicts for "
+                   "them); generated rooms (seeds 11-18), handheld fast-rotation paths (21-26) and streets (31-36) "
+                   "with their exact depth")
+m["never_saw"] = ("any KITTI frame; 7-Scenes frames 800-999; every generated seed below 10 (the benchmarks' room, "
+                  "handheld and street rows and the demo); no sensor depth or pose of a real image")
+open(p, "w").write(json.dumps(m, indent=2) + "\n")
+PYEOF
   fi
   du -sh "models/$name"
 done

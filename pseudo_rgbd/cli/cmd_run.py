@@ -32,7 +32,8 @@ def register(subparsers) -> None:
                    help="no calibration at all: guess it from the horizontal field of view (square pixels, centred "
                         "principal point, no distortion); a warning says so")
     p.add_argument("--model", default=None, help="model folder models/NAME (default: models/kitti for KITTI "
-                                                  "sequences, models/7scenes for everything else)")
+                                                  "sequences, models/7scenes for 7-Scenes folders, models/general "
+                                                  "for everything else)")
     p.add_argument("--depth", choices=("net", "sensor"), default="net",
                    help="depth source: the depth network (pseudo-RGBD, default) or the sequence's depth maps")
     p.add_argument("--out", default="out/run", help="output folder (default out/run)")

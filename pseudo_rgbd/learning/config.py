@@ -53,6 +53,7 @@ class DataConfig:
     synth_moving: int = 0  # synthetic: independently moving objects in every generated sequence
     synth_focal: list = field(default_factory=list)  # synthetic: fx / width of each seed in turn (cycled; [] = 0.78125)
     depth_supervision: bool = False  # supervise the depth of training targets with the source's exact depth (synthetic data; scale-invariant log loss, weight train.depth_sup_weight; not SC-Depth)
+    teacher_depth: str = ""  # exported model folder whose depth of each training target supervises it (self-distillation: keeps a fine-tuned model's depth of this real source where the teacher had it; same loss as depth_supervision; no labels), "" = none
     sparse_depth: str = ""  # .npz of label-free sparse depth targets from a SLAM pass over this sequence (learning/sparse_depth.py; run --adapt writes it): same loss as depth_supervision, "" = none
     sources: list = field(default_factory=list)  # mix: one mapping of data.* keys per source (kind, path, frames, synth_*, skip ...); width/height/static_threshold/preload are the mix's own
 

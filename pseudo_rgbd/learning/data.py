@@ -201,7 +201,8 @@ class FrameStore:
 
 
 def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(), desc: str = "",
-                preload: bool = True, teacher=None, teacher_indices=None, sup_indices=(), sparse=None) -> FrameStore:
+                preload: bool = True, teacher=None, teacher_indices=None, sup_indices=(), sparse=None,
+                distill=None) -> FrameStore:
     """Decode the source frames ``indices`` of ``seq`` once, undistort, resize to (width, height).
 
     preload=False keeps only grayscale half-size thumbnails (for the static filter) and GT depths; the
@@ -210,7 +211,8 @@ def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(
     computed on the source frame, undistorted and resized like the image and stored in ``pseudo``.
     sup_indices: frames whose sensor / exact depth is kept at the training size in ``sup`` (depth supervision;
     SequenceError when such a frame has no depth). sparse (a ``sparse_depth.SparseDepth``): those frames take their
-    depth from it instead (no points: an all-zero map, not supervised).
+    depth from it instead (no points: an all-zero map, not supervised). distill (an ``onnx_model.OnnxModel``):
+    those frames take its depth of the undistorted frame instead (model units; ``data.teacher_depth``).
     """
     cam0 = seq.camera
     if cam0 is None:
@@ -260,6 +262,9 @@ def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(
                 thumbs[("img", i)] = img
         if i in sup_indices and sparse is not None:
             sup[row] = sparse.depth_map(i, width, height)
+        elif i in sup_indices and distill is not None:
+            full = cv2.remap(fr.image, maps[0], maps[1], cv2.INTER_LINEAR) if maps is not None else fr.image
+            sup[row] = resize_depth_like(np.asarray(distill.predict_depth(full), np.float32), width, height)
         elif i in sup_indices:
             if fr.depth is None:
                 raise SequenceError(f"{seq.path}: frame {fr.index} has no depth (data.depth_supervision needs the "
@@ -519,10 +524,19 @@ def _sequence_sets(seq: Sequence, train_spec, val_spec, cfg: TrainConfig, teache
             from .sparse_depth import load_sparse_depth
 
             sparse = load_sparse_depth(resolve_path(d.sparse_depth))
+        distill = None
+        if d.teacher_depth:
+            if d.depth_supervision or sparse is not None:
+                raise ConfigError(f"data.teacher_depth = {d.teacher_depth}: expected at most one of "
+                                  "depth_supervision, sparse_depth and teacher_depth on a source")
+            from .onnx_model import OnnxModel
+
+            distill = OnnxModel(resolve_path(d.teacher_depth), num_threads=1)
         tr_store = load_frames(seq, need, d.width, d.height, desc="train frames", preload=d.preload,
                                teacher=teacher, teacher_indices=targets if teacher else None,
-                               sup_indices=targets if (d.depth_supervision or sparse is not None) else (),
-                               sparse=sparse)
+                               sup_indices=targets if (d.depth_supervision or sparse is not None
+                                                       or distill is not None) else (),
+                               sparse=sparse, distill=distill)
     if va_sn:
         need = {j for s in va_sn for j in s}
         va_store = load_frames(seq, need, d.width, d.height, depth_indices=[s[1] for s in va_sn], desc="val frames")

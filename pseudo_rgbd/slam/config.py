@@ -51,6 +51,7 @@ class SlamConfig:
     last_min_optimize: int = 3  # the pose is optimised on the last frame's matches when at least this many
     last_min_inliers: int = 10  # ... and kept when at least this many of them are inliers (ORB-SLAM2: 10)
     min_inliers: int = 30  # tracking-quality test: fewer inliers after the local map = lost
+    odometry_keyframe: bool = True  # a frame the local map loses whose last-frame matches (map + depth points) keep min_inliers inliers is tracked by them and made a keyframe (false: lost, relocalise, then a new segment)
     view_cos_min: float = 0.5  # map point seen at most 60 deg off its mean viewing direction
     reloc_depth_rescale: bool = True  # network depth: a relocalised frame's depth is scaled to the map (median ratio at its inliers), and later frames by the same gain (off for sensor depth)
     depth_weight: bool = True  # network depth: weight each uR row by the frame's measured depth disagreement with the map (off for sensor depth)

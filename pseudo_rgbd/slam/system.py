@@ -71,7 +71,9 @@ class SlamObserver:
 class FrameRecord:
     """Per input frame: source index, timestamp, reference keyframe and pose relative to it (ref_kf -1: before the
     map existed, T_ref_c is then T_wc), status (event: "reloc" = relocalised after a loss, "new_segment" = a new
-    map segment started on it, "odometry" = localisation mode, tracked on the last frame's depth points, else "")."""
+    map segment started on it, "odometry" = tracked on the last frame's map and depth points where the local map
+    had too few: made a keyframe when mapping (SlamConfig.odometry_keyframe), or past the saved map in localisation
+    mode; else "")."""
 
     index: int
     timestamp: float

@@ -32,7 +32,7 @@ class TrackResult:
     new_keyframe: KeyFrame | None
     reinitialised: bool
     relocalized: bool = False
-    odometry: bool = False  # localisation mode: tracked on the last frame's depth points, too few map points
+    odometry: bool = False  # tracked on the last frame's map and depth points where the local map had too few
 
 
 class Tracker:
@@ -234,8 +234,9 @@ class Tracker:
         if not tracked and retry:  # "lost": the second prediction before the frame counts as lost
             Xw_alt, n_alt, _ = self._track_last_frame(f, T_wc_alt)
             n_alt_inl = self._track_local_map(f, Xw_alt)
+            Xw_match, n_last, n_inl = Xw_alt, n_alt, n_alt_inl  # f's matches are now the second prediction's
             if n_alt_inl >= cfg.min_inliers:
-                Xw_match, n_last, n_inl, tracked = Xw_alt, n_alt, n_alt_inl, True
+                tracked = True
                 self.n_alt_predictions += 1
         odometry = False
         if not tracked and self.localize and self._n_all_inliers >= cfg.min_inliers:
@@ -246,12 +247,18 @@ class Tracker:
             n_reloc = self._relocalize_odometry(f, Xw_match)
             if n_reloc:
                 odometry, n_inl, Xw_match = False, n_reloc, self._last_Xw
+        elif not tracked and cfg.odometry_keyframe and self._n_all_inliers >= cfg.min_inliers:
+            # mapping: the local map has too few points here (thin where the network depth is poor) but the last
+            # frame's map and depth points hold the pose: track by them and make the frame a keyframe, whose depth
+            # refills the map, instead of losing reloc_max_frames frames and starting a new segment
+            tracked = odometry = True
+            f.T_wc = inv_T(self._all_inliers_T_cw)
         f.tracked = tracked
         new_kf = None
         reinit = False
         if tracked:
             self._adopt_segment()
-            if not self.localize and self._need_keyframe(f, n_inl):
+            if not self.localize and (odometry or self._need_keyframe(f, n_inl)):
                 with self.map.lock:
                     new_kf = self._create_keyframe(f)
                 self.last_kf_frame = f.id
