@@ -100,7 +100,7 @@ done
 step "pseudo-rgbd demo --frames $DEMO_FRAMES"
 
 # 4. run on the first 60 frames (2 s) of a synthetic room (TUM folder; the room's lap is 300 frames at 30 fps,
-#    fewer frames would make it faster than a handheld camera): the default model (models/7scenes), then --model NAME
+#    fewer frames would make it faster than a handheld camera): the default model (models/general), then --model NAME
 "$PRGBD" synth room --out "$WORK/seq" --frames 300 --size 320x240 --format tum >"$TMP/synth.log" 2>&1 \
   || { tail -20 "$TMP/synth.log" >&2; fail "pseudo-rgbd synth (log above)"; }
 step "pseudo-rgbd synth room (300 frames, TUM)"
@@ -115,7 +115,7 @@ step "pseudo-rgbd run --frames 0:60 --model synthetic"
 import json, sys
 from pathlib import Path
 work, venv, demo_frames = Path(sys.argv[1]), Path(sys.argv[2]).resolve(), int(sys.argv[3])
-for name, frames_wanted, model in (("demo", demo_frames, "synthetic"), ("run", 60, "7scenes"),
+for name, frames_wanted, model in (("demo", demo_frames, "synthetic"), ("run", 60, "general"),
                                    ("run_synthetic", 60, "synthetic")):
     run = json.loads((work / name / "run.json").read_text())
     frames, tracked, used = run.get("frames"), run.get("tracked"), Path(run.get("model") or "")
