@@ -124,9 +124,8 @@ def adapt_cached(input_path: str, init: str | Path, out: str | Path, minutes: fl
     An interrupted adaptation resumes from its checkpoint folder (one per input, init, frames, calibration and
     budget) and raises KeyboardInterrupt without recording the half-trained model as done.
     slam_pass: a callable (folder, minutes) -> (sparse-depth .npz or None, seconds it took, frames with targets)
-    (``run --adapt``'s
-    first SLAM pass over the input, given the budget; its time counts toward ``minutes``), whose targets the
-    adaptation learns too.
+    (``run --adapt``'s first SLAM pass over the input, given the budget; its time counts toward ``minutes``), whose
+    targets the adaptation learns too.
     Returns (model folder, record); the record (``out/adapt.json``) says what was trained and how long.
     """
     out = Path(out)
