@@ -80,3 +80,13 @@ def test_auto_preset_follows_the_dataset_kind_then_the_image_shape():
     assert auto_preset(object(), cam)[0] == "indoor"
     assert auto_preset(object(), Camera(718, 718, 607, 185, 1241, 376))[0] == "driving"
     assert auto_preset(object(), Camera(900, 900, 960, 540, 1920, 1080))[0] == "indoor"  # 16:9: --preset driving
+
+
+@pytest.mark.parametrize("command", [["run", "in.mp4"], ["bench", "kitti", "--root", "r"]])
+def test_every_repeated_set_is_kept(command):
+    # `--set a=1 --set b=2` once dropped a=1 silently (argparse keeps the last occurrence unless it extends)
+    from pseudo_rgbd.cli.main import build_parser
+
+    args = build_parser().parse_args(command + ["--set", "slam.bf=60", "slam.th_depth=20", "--set", "dense.voxel_size=0.05"])
+    assert args.set == ["slam.bf=60", "slam.th_depth=20", "dense.voxel_size=0.05"]
+    assert build_parser().parse_args(command).set == []

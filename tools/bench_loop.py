@@ -302,7 +302,7 @@ def main() -> int:
     ap.add_argument("--only", nargs="*", default=None, help="case names (default: all, one after the other)")
     ap.add_argument("--force", action="store_true", help="rerun cases whose run.json exists")
     ap.add_argument("--list", action="store_true", help="list the cases and exit")
-    ap.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
+    ap.add_argument("--set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                     help="extra `run --set` overrides for every case (added to a case's own), e.g. loop.consistency=3")
     a = ap.parse_args()
     all_cases = [with_overrides(c, a.set) for c in cases(a.out)]

@@ -138,7 +138,7 @@ def main(argv=None) -> int:
     ap.add_argument("--wrong-dist", type=float, default=0.3, help="a verified loop is wrong beyond this error (m)")
     ap.add_argument("--wrong-angle", type=float, default=10.0, help="... or this rotation error (deg)")
     ap.add_argument("--matcher", choices=["bow", "bruteforce"], default="bruteforce")
-    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+    ap.add_argument("--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE",
                     help="override VerifyParams / RansacParams fields, e.g. min_ransac_inliers=15 th_px=4")
     ap.add_argument("--json", default=None, help="write the numbers to this file")
     a = ap.parse_args(argv)

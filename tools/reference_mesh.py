@@ -148,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(REPO_ROOT / "runs" / "reference_mesh"), help="output folder")
     ap.add_argument("--calib", default=None, help="calibration file (default: the sequence's own)")
     ap.add_argument("--preset", default="indoor", choices=["indoor", "driving"], help="DenseConfig defaults")
-    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="DenseConfig overrides, e.g. voxel_size=0.01")
+    ap.add_argument("--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE", help="DenseConfig overrides, e.g. voxel_size=0.01")
     ap.add_argument("--direct", action="store_true", help="read 7-Scenes files directly, not via open_sequence")
     args = ap.parse_args(argv)
     try:

@@ -49,7 +49,7 @@ def register(subparsers) -> None:
     p.add_argument("--motion", choices=("pose_net", "constant_velocity"), default=None,
                    help="initial pose of each frame (default: from the config; with --depth sensor "
                         "constant_velocity, since the pose network's translation is not metric)")
-    p.add_argument("--set", nargs="+", default=[], metavar="SECTION.KEY=VALUE",
+    p.add_argument("--set", nargs="+", action="extend", default=[], metavar="SECTION.KEY=VALUE",
                    help="setting overrides, e.g. --set slam.n_features=1500 loop.min_score_hops=1 dense.voxel_size=0.05 "
                         "(every key: docs/CONFIG.md); a key without its section is read from the one section that "
                         "has it")
