@@ -151,3 +151,39 @@ def test_frames_are_reoptimised_against_the_points_where_local_ba_moved_them():
     assert n == 1 and np.allclose(kf.T_wc, np.eye(4))
     assert np.abs(kf_rec.T_ref_c[:3, 3] - C[:3, 3]).max() < 2e-3
     assert np.degrees(rotation_angle(kf_rec.T_ref_c[:3, :3].T @ C[:3, :3])) < 0.05
+
+
+def test_forward_motion_triangulates_up_to_ten_pixels_from_the_epipole():
+    # driving: the epipole is the focus of expansion, in the image; ORB-SLAM2 skips keypoints whose squared
+    # distance to it is below 100 x the level's scale (10 px at level 0), not 100 px
+    cfg = SlamConfig(ba_process=False, local_mapping_thread=False)
+    X, desc = _scene(n=1500, seed=3)
+    X = X[(np.abs(X[:, 0]) < 1.2) & (np.abs(X[:, 1]) < 1.0)]
+    desc = desc[: len(X)]
+    rng = np.random.default_rng(3)
+    m = Map()
+    T2 = make_T(np.eye(3), [0.0, 0.0, 0.8])  # straight ahead
+    kf1, i1 = _keyframe(0, np.eye(4), X, desc, rng, noise_px=0.05)
+    kf2, i2 = _keyframe(1, T2, X, desc, rng, noise_px=0.05)
+    shared = np.intersect1d(i1, i2)[:20]
+    ids = m.points.add(X[shared], desc[shared], np.tile([0.0, 0, 1], (len(shared), 1)), X[shared, 2],
+                       np.zeros(len(shared), np.int64), 1.2, 8, 0)
+    for kf, idx in ((kf1, i1), (kf2, i2)):
+        pos = {int(p): j for j, p in enumerate(idx)}
+        for pid, s in zip(ids.tolist(), shared.tolist()):
+            kf.mp[pos[s]] = pid
+        m.keyframes[kf.id] = kf
+        m.add_observation(kf, np.flatnonzero(kf.mp >= 0))
+    m.update_connections(kf2)
+    lm = LocalMapping(cfg, m, INTR, threaded=False)
+    n_before = m.points.n
+    assert lm._create_new_points(kf2) > 0
+    r = []  # each new point's keypoint in kf1 (the neighbour): its distance to the epipole (320, 240)
+    for p in range(n_before, m.points.n):
+        obs = m.points.obs[p]
+        assert i1[obs[0]] == i2[obs[1]]
+        assert np.linalg.norm(m.points.pos[p] - X[i1[obs[0]]]) < 0.05 * X[i1[obs[0]], 2]
+        r.append(np.hypot(*(kf1.uv[obs[0]] - [320.0, 240.0])))
+    r = np.array(r)
+    assert r.min() >= 10.0
+    assert (r < 100.0).sum() >= 5, np.sort(r)[:10]

@@ -202,7 +202,9 @@ class LocalMapping:
         c1 = kf2.T_cw[:3, :3] @ kf1.center + kf2.T_cw[:3, 3]
         if c1[2] > 1e-9:
             e = K[:2, :2] @ (c1[:2] / c1[2]) + K[:2, 2]
-            near = np.hypot(*(kf2.uv[f2] - e).T) < 100.0 * cfg.scale_factor ** kf2.octave[f2]
+            # ORB-SLAM2: squared distance below 100 x the level's scale (10 px at level 0)
+            dx = kf2.uv[f2] - e
+            near = (dx * dx).sum(1) < 100.0 * cfg.scale_factor ** kf2.octave[f2]
             ok[:, near] = False
         a, b = np.nonzero(ok)
         d = hamming(kf1.desc[f1[a]], kf2.desc[f2[b]])
