@@ -92,8 +92,9 @@ def render() -> str:
               "A preset has the sections below and names only the keys it sets differently from these defaults; "
               "`base: NAME` starts it from another preset. `indoor` (the default, handheld indoor video), `driving` "
               "(`base: indoor`; KITTI folders and images wider than 2.5:1 get it) and `synthetic` (`base: indoor`, the "
-              "demo's). `run --set SECTION.KEY=VALUE` overrides one key; a key without its section is read from the "
-              "one section that has it (`min_inliers` is in `slam` and `loop`: name the section).", ""]
+              "demo's). `run --set SECTION.KEY=VALUE` overrides one key (several pairs, or `--set` repeated, override "
+              "several); a key without its section is read from the one section that has it (`min_inliers` is in "
+              "`slam` and `loop`: name the section).", ""]
     parts += ["## `slam`: tracking and local mapping (`slam/config.py` SlamConfig)", ""]
     parts += _table(slam_config.SlamConfig, ranges=slam_ranges()) + [""]
     parts += ["## `loop`: loop closing and relocalisation (`slam/loop/config.py` LoopConfig)", ""]
