@@ -1,7 +1,8 @@
 # Leave-7-Scenes-out model, for measuring only (not shipped): configs/train/general.yaml without any 7-Scenes
 # frame and without the models/7scenes weights (it starts from models/synthetic, trained on rendered rooms only),
-# so tools/cross_domain.py's 7-Scenes row measures a real indoor scene it never saw. Its real source is KITTI 07
-# (self-supervised); the synthetic rooms, handheld paths and streets are depth-supervised as in general.yaml.
+# so tools/cross_domain.py's 7-Scenes row measures a real indoor scene it never saw. Its real source is KITTI 07,
+# kept by self-distillation from models/kitti (trained on those frames, no depth labels) as general.yaml keeps
+# 7-Scenes 0-799; the synthetic rooms, handheld paths and streets are depth-supervised as in general.yaml.
 #   pseudo-rgbd train --config configs/train/no7scenes.yaml --export runs/no7scenes-export   (resumes)
 # Keys not listed take configs/train/default.yaml.
 data:
@@ -10,7 +11,8 @@ data:
   height: 128  # multiple of 32
   static_threshold: 1.0  # drop snippets with (nearly) no image change
   sources:  # one mapping of data.* keys per source (see pseudo_rgbd/learning/data.py, kind mix)
-    - {kind: sequence, path: $DATA/kitti-odometry/sequences/07, frames: "0:160", skip: 1}  # real driving video
+    - {kind: sequence, path: $DATA/kitti-odometry/sequences/07, frames: "0:160", skip: 1,
+       teacher_depth: models/kitti}  # real driving video, each target also taught the depth models/kitti gives it
     - {kind: synthetic, synth_kind: room, synth_frames: 120, synth_seeds: [11, 12, 13, 14, 15, 16, 17, 18], skip: 2,
        synth_val_seed: 100, synth_focal: [0.55, 0.78125, 1.0, 1.2], depth_supervision: true}  # handheld room loops
     - {kind: synthetic, synth_kind: handheld, synth_frames: 100, synth_seeds: [21, 22, 23, 24, 25, 26], skip: 4,
@@ -48,6 +50,8 @@ train:
   log_every: 10  # iterations between train records
   preview_every: 250  # iterations between depth previews
   num_threads: 1  # 1 thread on the shared 2-core machine
+  depth_sup_weight: 1.0  # the depth loss (synthetic: exact depth; KITTI: models/kitti's depth) beside the photometric one
+  depth_sup_lambda: 1.0  # scale-free: the synthetic depth teaches shape, not metres (the init's units stay)
 val:
   max_snippets: 10  # validation snippets per validation sequence
   max_depth: 10.0  # depth metrics cap (metres); the street's depth beyond it is ignored
