@@ -8,7 +8,8 @@ no labels), with ORB-SLAM3 monocular (and RGB-D where the sequence has depth) si
 
 Rows (the model of each row but kitti07-own never saw its scene; say so in its model.json):
   7scenes     7-Scenes redkitchen frames 0-999 with --no7 (default runs/no7scenes-export: configs/train/no7scenes.yaml,
-              synthetic scenes + KITTI 07 from the models/synthetic weights, trained by --train (resumable);
+              synthetic scenes + KITTI 07 (kept by models/kitti's depth) from the models/synthetic weights, trained
+              by --train (resumable; it writes trained_on / never_saw into its model.json);
               models/synthetic, trained on rendered rooms only, until it exists)
   kitti07     KITTI 07 frames 0-159 with --nokitti (default models/general: trained leave-KITTI-out)
   kitti07-own KITTI 07 frames 0-159 with models/kitti (trained on those frames: the in-domain reference)
@@ -170,6 +171,18 @@ def spread(rs: list) -> dict | None:
     return out
 
 
+def _say_what_it_saw(model_json: Path) -> None:
+    """Write the leave-7-Scenes-out model's trained_on / never_saw (as models/general's) into its model.json."""
+    m = json.loads(model_json.read_text())
+    m["trained_on"] = ("KITTI 07 frames 0-159 (self-supervised, plus the depth models/kitti predicts for them); "
+                       "generated rooms (seeds 11-18), handheld fast-rotation paths (21-26) and streets (31-36) with "
+                       "their exact depth; from the models/synthetic weights (rendered rooms only)")
+    m["never_saw"] = ("any 7-Scenes frame (its KITTI teacher, models/kitti, was fine-tuned from the models/7scenes "
+                      "weights, which trained on 7-Scenes 0-799: no 7-Scenes image reaches this model, only that "
+                      "teacher's KITTI depth); every generated seed below 10; no sensor depth or pose of a real image")
+    model_json.write_text(json.dumps(m, indent=2) + "\n")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "cross_domain")
@@ -197,6 +210,7 @@ def main() -> int:
         if rc != 0:
             print(f"training the leave-7-Scenes-out model failed (exit code {rc})", file=sys.stderr)
             return rc
+        _say_what_it_saw(no7 / "model.json")
     a.general = a.general or general
     a.nokitti = a.nokitti or general
     if a.no7 is None:
