@@ -87,6 +87,7 @@ def test_every_repeated_set_is_kept(command):
     # `--set a=1 --set b=2` once dropped a=1 silently (argparse keeps the last occurrence unless it extends)
     from pseudo_rgbd.cli.main import build_parser
 
-    args = build_parser().parse_args(command + ["--set", "slam.bf=60", "slam.th_depth=20", "--set", "dense.voxel_size=0.05"])
+    args = build_parser().parse_args(command + ["--set", "slam.bf=60", "slam.th_depth=20",
+                                                "--set", "dense.voxel_size=0.05"])
     assert args.set == ["slam.bf=60", "slam.th_depth=20", "dense.voxel_size=0.05"]
     assert build_parser().parse_args(command).set == []

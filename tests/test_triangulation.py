@@ -65,11 +65,15 @@ def _keyframe(kf_id, T_wc, X, desc, rng, noise_px=0.3):
 def _two_keyframe_map(T2, seed=1):
     X, desc = _scene(seed=seed)
     rng = np.random.default_rng(seed)
-    m = Map()
     T1 = np.eye(4)
     kf1, i1 = _keyframe(0, T1, X, desc, rng)
     kf2, i2 = _keyframe(1, T2, X, desc, rng)
-    # a few shared map points so that the two are covisible and have a scene depth
+    return _covisible(kf1, kf2, i1, i2, X, desc), kf1, kf2, X, i1, i2
+
+
+def _covisible(kf1, kf2, i1, i2, X, desc):
+    """A map of the two keyframes sharing 20 map points: covisible, with a scene depth."""
+    m = Map()
     shared = np.intersect1d(i1, i2)[:20]
     ids = m.points.add(X[shared], desc[shared], np.tile([0.0, 0, 1], (len(shared), 1)), X[shared, 2],
                        np.zeros(len(shared), np.int64), 1.2, 8, 0)
@@ -80,7 +84,7 @@ def _two_keyframe_map(T2, seed=1):
         m.keyframes[kf.id] = kf
         m.add_observation(kf, np.flatnonzero(kf.mp >= 0))
     m.update_connections(kf2)
-    return m, kf1, kf2, X, i1, i2
+    return m
 
 
 def test_local_mapping_triangulates_the_keypoints_without_depth_where_there_is_parallax():
@@ -161,20 +165,10 @@ def test_forward_motion_triangulates_up_to_ten_pixels_from_the_epipole():
     X = X[(np.abs(X[:, 0]) < 1.2) & (np.abs(X[:, 1]) < 1.0)]
     desc = desc[: len(X)]
     rng = np.random.default_rng(3)
-    m = Map()
     T2 = make_T(np.eye(3), [0.0, 0.0, 0.8])  # straight ahead
     kf1, i1 = _keyframe(0, np.eye(4), X, desc, rng, noise_px=0.05)
     kf2, i2 = _keyframe(1, T2, X, desc, rng, noise_px=0.05)
-    shared = np.intersect1d(i1, i2)[:20]
-    ids = m.points.add(X[shared], desc[shared], np.tile([0.0, 0, 1], (len(shared), 1)), X[shared, 2],
-                       np.zeros(len(shared), np.int64), 1.2, 8, 0)
-    for kf, idx in ((kf1, i1), (kf2, i2)):
-        pos = {int(p): j for j, p in enumerate(idx)}
-        for pid, s in zip(ids.tolist(), shared.tolist()):
-            kf.mp[pos[s]] = pid
-        m.keyframes[kf.id] = kf
-        m.add_observation(kf, np.flatnonzero(kf.mp >= 0))
-    m.update_connections(kf2)
+    m = _covisible(kf1, kf2, i1, i2, X, desc)
     lm = LocalMapping(cfg, m, INTR, threaded=False)
     n_before = m.points.n
     assert lm._create_new_points(kf2) > 0

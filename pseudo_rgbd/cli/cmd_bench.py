@@ -81,7 +81,8 @@ def register(subparsers) -> None:
     p.add_argument("--out", default="out/bench", help="output folder (default out/bench)")
     p.add_argument("--force", action="store_true", help="run finished sequences again")
     p.add_argument("--dense", action="store_true", help="also build the dense map (default --no-dense)")
-    p.add_argument("--set", nargs="+", action="extend", default=[], metavar="KEY=VALUE", help="config overrides passed to run")
+    p.add_argument("--set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                   help="config overrides passed to run")
     p.add_argument("--map-frames", default=None, metavar="A:B:C",
                    help="tum / 7scenes: first map these frames of every sequence (--save-map), then run --frames in "
                         "that map (--load-map): ATE over both sessions' frames (their joint map, `map export`)")
