@@ -232,19 +232,19 @@ def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(
     depths, thumbs, poses = {}, {}, {}
     from tqdm import tqdm
 
-    def prepare(fr: FrameData) -> np.ndarray:
+    def undistort(fr: FrameData) -> np.ndarray:
+        """The frame's image, undistorted, at its own size."""
         img = fr.image
         if img.shape[1] != cam0.width or img.shape[0] != cam0.height:
             raise SequenceError(f"{seq.path}: frame {fr.index} is {img.shape[1]}x{img.shape[0]} but the calibration "
                                 f"is {cam0.width}x{cam0.height}")
-        if maps is not None:
-            img = cv2.remap(img, maps[0], maps[1], cv2.INTER_LINEAR)
-        return resize_image(img, width, height)
+        return cv2.remap(img, maps[0], maps[1], cv2.INTER_LINEAR) if maps is not None else img
 
     for row, i in enumerate(tqdm(indices, desc=f"loading {desc or seq.path}", leave=False,
                                  disable=len(indices) < 50 or not os.isatty(2))):
         fr = seq._load(i)
-        img = prepare(fr)
+        full = undistort(fr)
+        img = resize_image(full, width, height)
         if fr.pose_gt is not None and np.all(np.isfinite(fr.pose_gt)):
             poses[i] = np.asarray(fr.pose_gt, np.float64)
         if preload:
@@ -263,7 +263,6 @@ def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(
         if i in sup_indices and sparse is not None:
             sup[row] = sparse.depth_map(i, width, height)
         elif i in sup_indices and distill is not None:
-            full = cv2.remap(fr.image, maps[0], maps[1], cv2.INTER_LINEAR) if maps is not None else fr.image
             sup[row] = resize_depth_like(np.asarray(distill.predict_depth(full), np.float32), width, height)
         elif i in sup_indices:
             if fr.depth is None:
@@ -282,7 +281,7 @@ def load_frames(seq: Sequence, indices, width: int, height: int, depth_indices=(
     store = FrameStore(imgs, cam0.scaled(width, height), {i: r for r, i in enumerate(indices)}, depths, str(seq.path),
                        thumbs=thumbs, pseudo=pseudo, poses=poses, sup=sup)
     if not preload:
-        store.loader = lambda i: prepare(seq._load(i))
+        store.loader = lambda i: resize_image(undistort(seq._load(i)), width, height)
     return store
 
 

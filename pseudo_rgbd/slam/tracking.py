@@ -239,20 +239,18 @@ class Tracker:
                 tracked = True
                 self.n_alt_predictions += 1
         odometry = False
-        if not tracked and self.localize and self._n_all_inliers >= cfg.min_inliers:
-            # ORB-SLAM2's localisation mode (mbVO): where the saved map has too few points, go on from the last
-            # frame's depth points (visual odometry) instead of losing the frame; the map is found again later
+        if (not tracked and (self.localize or cfg.odometry_keyframe)
+                and self._n_all_inliers >= cfg.min_inliers):
+            # the local map has too few points here but the last frame's map and depth points hold the pose: track
+            # by them (visual odometry). Localisation mode (ORB-SLAM2's mbVO): go on past the saved map and try to
+            # relocalise into it; mapping: the frame becomes a keyframe (below), whose depth refills the map where
+            # the network depth was poor, instead of losing reloc_max_frames frames and starting a new segment
             tracked = odometry = True
             f.T_wc = inv_T(self._all_inliers_T_cw)
-            n_reloc = self._relocalize_odometry(f, Xw_match)
-            if n_reloc:
-                odometry, n_inl, Xw_match = False, n_reloc, self._last_Xw
-        elif not tracked and cfg.odometry_keyframe and self._n_all_inliers >= cfg.min_inliers:
-            # mapping: the local map has too few points here (thin where the network depth is poor) but the last
-            # frame's map and depth points hold the pose: track by them and make the frame a keyframe, whose depth
-            # refills the map, instead of losing reloc_max_frames frames and starting a new segment
-            tracked = odometry = True
-            f.T_wc = inv_T(self._all_inliers_T_cw)
+            if self.localize:
+                n_reloc = self._relocalize_odometry(f, Xw_match)
+                if n_reloc:
+                    odometry, n_inl, Xw_match = False, n_reloc, self._last_Xw
         f.tracked = tracked
         new_kf = None
         reinit = False
