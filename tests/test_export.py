@@ -286,3 +286,32 @@ def test_adapt_trains_an_any_size_model_at_the_size_it_runs_the_input_at(tiny, t
     write_plain_yaml(Camera(150.0, 150.0, 99.5, 49.5, 200, 100), tmp_path / "cam.yaml")
     assert _any_size_input(out, str(folder), None, str(tmp_path / "cam.yaml")) == (128, 64)
     assert _any_size_input(tiny[2], str(folder), None, str(tmp_path / "cam.yaml")) is None  # a fixed-size model
+
+
+def test_depth_unit_scale_multiplies_depth_and_translation_and_survives_a_reexport(tiny, tmp_path):
+    import shutil
+
+    from pseudo_rgbd.learning.export import export_checkpoint, set_depth_unit_scale
+
+    _, _, out, _ = tiny
+    scaled = tmp_path / "scaled"
+    shutil.copytree(out, scaled)
+    set_depth_unit_scale(scaled, 2.5, "test")
+    rng = np.random.default_rng(3)
+    a, b = (rng.integers(0, 256, (H, W, 3), dtype=np.uint8) for _ in range(2))
+    m0, m1 = load_model(out), load_model(scaled)
+    np.testing.assert_allclose(m1.predict_depth(a), 2.5 * m0.predict_depth(a), rtol=1e-5)
+    v0, v1 = m0.predict_pose_vec(a, b), m1.predict_pose_vec(a, b)
+    np.testing.assert_allclose(v1[:3], 2.5 * v0[:3], rtol=1e-9)
+    np.testing.assert_array_equal(v1[3:], v0[3:])
+    np.testing.assert_allclose(m1.predict_pose(a, b)[:3, 3], 2.5 * m0.predict_pose(a, b)[:3, 3], rtol=1e-9)
+    # re-exporting the folder's weights.pt keeps the units
+    again = tmp_path / "again"
+    meta = export_checkpoint(scaled, again)
+    assert meta["depth_unit_scale"] == 2.5 and load_model(again).depth_unit_scale == 2.5
+    # a bad value is refused with the file and the field
+    j = json.loads((scaled / "model.json").read_text())
+    j["depth_unit_scale"] = -1
+    (scaled / "model.json").write_text(json.dumps(j))
+    with pytest.raises(ModelError, match=r"model\.json: field 'depth_unit_scale' is -1; expected a positive"):
+        load_model(scaled)

@@ -126,3 +126,28 @@ def test_adapt_in_run_learns_the_depth_of_a_first_slam_pass(video, tmp_path):
     assert any(r.get("depth_sup", 0) > 0 for r in records)  # the sparse depth loss was learnt
     meta = json.loads((out / "adapted_model" / "model.json").read_text())
     assert meta["training"]["config"]["data"]["sparse_depth"].endswith("sparse_depth.npz")
+
+
+def test_adapt_keeps_the_depth_units_of_the_model_it_started_from(video, tmp_path):
+    """The self-supervised losses leave the depth's scale free; the SLAM's thresholds act in model units. An init
+    whose outputs are 3x its raw network (depth_unit_scale 3) trains from the raw weights: the adapted model must
+    come back to the init's units (depth_unit_scale ~3), not stay at the raw network's."""
+    import shutil
+
+    import numpy as np
+
+    from pseudo_rgbd.learning.adapt import adapt, depth_unit_scale
+    from pseudo_rgbd.learning.export import set_depth_unit_scale
+    from pseudo_rgbd.learning.onnx_model import load_model
+
+    init = tmp_path / "init"
+    shutil.copytree(MODELS_DIR / "synthetic", init)
+    set_depth_unit_scale(init, 3.0, "test")
+    assert depth_unit_scale(MODELS_DIR / "synthetic", init, str(video / "video.mp4")) == pytest.approx(1 / 3, rel=1e-5)
+    out = tmp_path / "adapted"
+    _, meta = adapt(str(video / "video.mp4"), str(init), str(out), 0.02, calib=str(video / "cam.yaml"),
+                    work_dir=str(tmp_path / "work"))
+    assert meta["depth_unit_scale"] == pytest.approx(3.0, rel=0.1)
+    img = open_sequence(video / "video.mp4")[8].image
+    ratio = np.median(load_model(out).predict_depth(img)) / np.median(load_model(init).predict_depth(img))
+    assert ratio == pytest.approx(1.0, abs=0.05)

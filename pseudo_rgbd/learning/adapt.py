@@ -12,8 +12,9 @@ import math
 import time
 from pathlib import Path
 
-from ..errors import ConfigError, ModelError
+from ..errors import ConfigError, ModelError, SequenceError
 from .config import TrainConfig
+from .export import set_depth_unit_scale
 from .train import TrainResult, export_trained, load_init_weights, train
 
 
@@ -95,7 +96,46 @@ def adapt(input_path: str, init: str, out: str, minutes: float, calib: str | Non
     cfg = base.with_overrides(ov + list(overrides))
     res = train(cfg, resume="auto", device=device, init=init, deadline=deadline)
     meta = export_trained(res.checkpoint, out)
+    scale = depth_unit_scale(init, out, input_path, frames, calib)
+    if scale is not None and abs(math.log(scale)) > UNIT_TOLERANCE:
+        meta = set_depth_unit_scale(out, scale, f"depth and pose translation x {scale:.4g}: the units of --init "
+                                    f"{init} on this input (median over {UNIT_FRAMES} frames)")
     return res, meta
+
+
+UNIT_FRAMES = 24  # frames of the input on which adapt compares the adapted model's depth with its init's
+# |log| of the unit factor below which the adapted model's units are left as they are. The self-supervised losses
+# leave the depth's scale free, so fine-tuning moves it (7-Scenes, 10 minutes: depth x 1.5); the SLAM's depth
+# thresholds (bf, th_depth) act in model units, so the adapted model is brought back to its init's units. 7-Scenes
+# 0-999, two adapted models, 2 runs each: ATE 0.033 / 0.035 and 0.038 / 0.037 m in the init's units against 0.049 /
+# 0.053 / 0.059 m (the first) in their own (docs/RESULTS.md)
+UNIT_TOLERANCE = 0.01
+
+
+def depth_unit_scale(init: str | Path, model_dir: str | Path, input_path: str, frames: str | None = None,
+                     calib: str | None = None, n: int = UNIT_FRAMES) -> float | None:
+    """The factor that brings the depth of the model in model_dir to the units of ``init``: the median over n frames
+    of the input (evenly spaced) of median(init depth) / median(model depth). None when init has no ONNX graph
+    (a bare checkpoint) or no frame could be read."""
+    import numpy as np
+
+    from ..io.sequences import open_sequence
+    from .onnx_model import load_model
+
+    if not (Path(init) / "depth.onnx").is_file():
+        return None
+    ref, new = load_model(init, num_threads=2), load_model(model_dir, num_threads=2)
+    seq = open_sequence(input_path, frames, calib)
+    ratios = []
+    for i in np.unique(np.linspace(0, len(seq) - 1, n).round().astype(int)).tolist():
+        try:
+            img = seq[i].image
+        except SequenceError:
+            continue
+        a, b = ref.predict_depth(img), new.predict_depth(img)
+        if np.median(b) > 0:
+            ratios.append(float(np.median(a) / np.median(b)))
+    return float(np.median(ratios)) if ratios else None
 
 
 ADAPT_RECORD = "adapt.json"  # written into an adapted model folder: what it was adapted on, for reuse

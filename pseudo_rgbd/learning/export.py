@@ -9,7 +9,9 @@ any_size, model.json "any_size": true):
               which maps points of the target camera into the reference camera.
 model.json   input_width, input_height (the training size; an any-size model runs each camera at the multiple-of-32
              size of about that many pixels that keeps the camera's aspect ratio: OnnxModel.input_size_for), any_size, normalisation, min_depth, max_depth, pose_convention, architecture,
-             training {...}, metrics {...}, export {opset, max_abs_diff_depth, max_abs_diff_pose, ...}.
+             training {...}, metrics {...}, export {opset, max_abs_diff_depth, max_abs_diff_pose, ...}; optional
+             depth_unit_scale (default 1): OnnxModel multiplies the depth and the pose translation by it, so that a
+             model `adapt` fine-tuned keeps the depth units of the model it started from (set_depth_unit_scale).
 weights.pt   the torch weights as a training checkpoint (checkpoint.py format + "architecture"), so that a
              model folder can be fine-tuned (`train --init models/NAME`, `adapt`).
 """
@@ -219,8 +221,31 @@ def _write_weights(path: Path, depth_net: DepthNet, pose_net: PoseNet | None, cf
     pose = pose_net if pose_net is not None else PoseNet(depth_net.num_layers if depth_net.num_layers != 50 else 18,
                                                          depth_net.width)
     arch = {"depth": dict(meta["architecture"]["depth"]), "pose": {"num_layers": pose.num_layers, "width": pose.width}}
+    extra = {"depth_unit_scale": float(meta["depth_unit_scale"])} if "depth_unit_scale" in meta else {}
     save_checkpoint(path, depth_net, pose, cfg, int(iters), meta.get("metrics") or {},
-                    architecture=arch, pose_is_trained=pose_net is not None)
+                    architecture=arch, pose_is_trained=pose_net is not None, **extra)
+
+
+def set_depth_unit_scale(model_dir, scale: float, note: str) -> dict:
+    """Record in a model folder that its depth and pose translation are multiplied by ``scale`` (model.json
+    "depth_unit_scale" and "depth_unit_note", weights.pt "depth_unit_scale", so a re-export keeps it), both written
+    atomically; returns the new model.json dict."""
+    from .checkpoint import load_checkpoint
+
+    out = Path(model_dir)
+    meta = json.loads((out / "model.json").read_text())
+    meta["depth_unit_scale"] = float(scale)
+    meta["depth_unit_note"] = note
+    if (out / "weights.pt").is_file():
+        ck = load_checkpoint(out / "weights.pt")
+        ck["depth_unit_scale"] = float(scale)
+        tmp = out / "weights.pt.tmp"
+        torch.save(ck, tmp)
+        tmp.replace(out / "weights.pt")
+    tmp = out / "model.json.tmp"
+    tmp.write_text(json.dumps(meta, indent=2, default=_json_default) + "\n")
+    tmp.replace(out / "model.json")
+    return meta
 
 
 def _rel_check(got: np.ndarray, ref: np.ndarray, tol: float, name: str) -> float:
@@ -269,4 +294,6 @@ def export_checkpoint(ckpt_path, out_dir, input_size=None, *, verify: bool = Tru
         },
         "metrics": dict(ckpt.get("metrics") or {}),
     }
+    if "depth_unit_scale" in ckpt:  # re-exporting an adapted model keeps its units
+        extra["depth_unit_scale"] = float(ckpt["depth_unit_scale"])
     return export_model(depth, pose, cfg, out_dir, size, extra, verify=verify, any_size=any_size)

@@ -98,6 +98,8 @@ class OnnxModel:
                 raise ModelError(f"{meta_path}: field '{key}': expected a positive integer")
         self.input_size: tuple[int, int] = (int(self.meta["input_width"]), int(self.meta["input_height"]))
         self.any_size = bool(self.meta.get("any_size", False))  # graphs accept any multiple-of-32 size
+        # depth and pose translation x this = the model's units (adapt keeps the units of the model it started from)
+        self.depth_unit_scale = _unit_scale(self.meta.get("depth_unit_scale", 1.0), self.model_dir)
         self._sizes: dict[tuple[int, int], tuple[int, int]] = {}
         files = self.meta.get("files") or {}
         depth_path = self.model_dir / (files.get("depth") or "depth.onnx")
@@ -213,6 +215,8 @@ class OnnxModel:
         rgb: an image or its ModelInput."""
         x = self._tensor(rgb)
         d = self._depth.run([self._depth_out], {self._depth_in: x})[0][0, 0]
+        if self.depth_unit_scale != 1.0:
+            d = d * np.float32(self.depth_unit_scale)
         if resize_back:
             W, H = rgb.image_size if isinstance(rgb, ModelInput) else np.asarray(rgb).shape[1::-1]
             if (W, H) != (d.shape[1], d.shape[0]):
@@ -224,8 +228,9 @@ class OnnxModel:
         if self._pose is None:
             raise ModelError(f"model folder {self.model_dir}: has no pose.onnx (depth-only model)")
         feeds = {self._pose_in[0]: self._tensor(rgb_t), self._pose_in[1]: self._tensor(rgb_s)}
-        vec = self._pose.run([self._pose_out[0]], feeds)[0]
-        return np.asarray(vec, dtype=np.float64).reshape(6)
+        vec = np.asarray(self._pose.run([self._pose_out[0]], feeds)[0], dtype=np.float64).reshape(6)
+        vec[:3] *= self.depth_unit_scale
+        return vec
 
     def predict_pose(self, rgb_t, rgb_s) -> np.ndarray:
         """4x4 float64 T_st mapping points of camera t into camera s (T_w_t = T_w_s @ T_st)."""
@@ -234,6 +239,18 @@ class OnnxModel:
     def __repr__(self) -> str:
         w, h = self.input_size
         return f"OnnxModel({str(self.model_dir)!r}, {w}x{h}, pose={self.has_pose}, providers={self.providers})"
+
+
+def _unit_scale(value, model_dir) -> float:
+    """model.json "depth_unit_scale" checked: a positive finite number."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = float("nan")
+    if not (np.isfinite(v) and v > 0):
+        raise ModelError(f"{Path(model_dir) / 'model.json'}: field 'depth_unit_scale' is {value!r}; expected a "
+                         "positive number (depth and pose translation are multiplied by it)")
+    return v
 
 
 def load_model(model_dir, num_threads: int = DEFAULT_THREADS, providers: list[str] | None = None,

@@ -82,12 +82,13 @@ def session_poses(m: Map, s: SessionRecords) -> np.ndarray:
 def map_identity(vocabulary_path: str | Path, slam_cfg, depth: str, model=None, model_dir: str | Path | None = None
                  ) -> dict:
     """What builds a map, for its manifest and the checks of check_compatible: the vocabulary and the depth
-    model (SHA-256 of their files), the depth source, the SLAM settings (a SlamConfig)."""
+    model (SHA-256 of their files; the model's depth_unit_scale), the depth source, the SLAM settings (a SlamConfig)."""
     voc = Path(vocabulary_path)
     mid = None
     if depth == "net" and model is not None and model_dir is not None:
         f = Path(model_dir) / ((model.meta.get("files") or {}).get("depth") or "depth.onnx")
-        mid = {"path": str(model_dir), "sha256": file_sha256(f) if f.is_file() else None}
+        mid = {"path": str(model_dir), "sha256": file_sha256(f) if f.is_file() else None,
+               "depth_unit_scale": float(getattr(model, "depth_unit_scale", 1.0))}
     return {"vocabulary": {"file": voc.name, "sha256": file_sha256(voc)}, "depth": depth, "model": mid,
             "slam_config": slam_cfg.to_dict()}
 
@@ -260,7 +261,8 @@ def check_compatible(saved: SavedMap, camera: Camera, vocabulary: dict, depth: s
     if man.get("depth") != depth:
         warnings.append(f"the map {map_dir} was built with --depth {man.get('depth')}, this run uses --depth {depth}: "
                         "its depth scale may differ (relocalisation rescales the depth to the map)")
-    elif depth == "net" and (man.get("model") or {}).get("sha256") != (model or {}).get("sha256"):
+    elif depth == "net" and any((man.get("model") or {}).get(k, d) != (model or {}).get(k, d)
+                                for k, d in (("sha256", None), ("depth_unit_scale", 1.0))):
         warnings.append(f"the map {map_dir} was built with the model {(man.get('model') or {}).get('path')}, this "
                         f"run uses {(model or {}).get('path')}: its depth scale may differ (relocalisation rescales "
                         "the depth to the map)")
