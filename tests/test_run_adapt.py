@@ -40,6 +40,7 @@ def test_adapt_in_run_trains_writes_and_reuses_the_adapted_model(video, tmp_path
     assert first["init"] == str((MODELS_DIR / "synthetic").resolve())
     meta = json.loads((model / "model.json").read_text())
     assert meta["training"]["config"]["data"]["path"] == str(video / "video.mp4")  # trained on the input itself
+    assert first["depth_unit_scale"] == meta.get("depth_unit_scale", 1.0) > 0  # run.json says the model.json's units
     assert info["frames"] == 16
     stamp = (model / "depth.onnx").stat().st_mtime_ns
 

@@ -126,7 +126,7 @@ def test_a_dense_map_failure_stops_the_run_and_is_reported(small_room, tmp_path,
     info = json.loads((out / "run.json").read_text())
     assert len(info["errors"]) == 1 and info["errors"][0].startswith("dense map failed at frame")
     assert info["frames"] < 30 and len(read_tum(out / "trajectory.tum")) == info["frames"]
-    assert info["format"] == "pseudo-rgbd-run" and info["format_version"] == 7
+    assert info["format"] == "pseudo-rgbd-run" and info["format_version"] == 8
 
 
 def test_a_local_mapping_failure_stops_the_run_with_exit_code_1(small_room, tmp_path, monkeypatch, capsys):

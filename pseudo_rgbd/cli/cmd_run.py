@@ -287,7 +287,8 @@ def _model(args, seq, cfg, out: Path):
         except ModelError as e:
             raise ModelError(f"--adapt: model {model_dir}: {e}") from None
         print(f"[adapt] {'reused' if adapt_info['reused'] else 'wrote'} {model_dir} "
-              f"({adapt_info['iterations']} iterations)", file=sys.stderr)
+              f"({adapt_info['iterations']} iterations, depth units x {adapt_info.get('depth_unit_scale', 1.0):.4g})",
+              file=sys.stderr)
     need_model = args.depth == "net" or cfg.motion_model == "pose_net"
     if need_model:
         if (model_dir / "model.json").is_file() or args.depth == "net":

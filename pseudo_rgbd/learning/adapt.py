@@ -189,13 +189,14 @@ def adapt_cached(input_path: str, init: str | Path, out: str | Path, minutes: fl
     sparse, n_sparse, pass_s = None, 0, 0.0
     if slam_pass is not None:
         sparse, pass_s, n_sparse = slam_pass(Path(work_dir) / "slam_pass", minutes)
-    res, _ = adapt(input_path, str(init), str(out), max(minutes - pass_s / 60.0, 1e-3), calib=calib, frames=frames,
-                   work_dir=str(work_dir), device=device, sparse_depth=sparse)
+    res, meta = adapt(input_path, str(init), str(out), max(minutes - pass_s / 60.0, 1e-3), calib=calib,
+                      frames=frames, work_dir=str(work_dir), device=device, sparse_depth=sparse)
     if res.stop_reason == "signal":
         raise KeyboardInterrupt(f"adaptation interrupted at iteration {res.iteration}; run again to resume it")
     rec = {**want, "iterations": int(res.iteration), "stop_reason": res.stop_reason,
            "samples_per_s": round(float(res.samples_per_s), 3), "train_s": round(float(res.elapsed_s), 1),
-           "slam_pass_s": round(pass_s, 1), "sparse_frames": n_sparse}
+           "slam_pass_s": round(pass_s, 1), "sparse_frames": n_sparse,
+           "depth_unit_scale": float(meta.get("depth_unit_scale", 1.0))}
     tmp = rec_path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(rec, indent=2) + "\n")
     tmp.replace(rec_path)

@@ -20,8 +20,9 @@ from .system import TIMING_KEYS, SlamObserver, SlamResult
 
 RUN_FORMAT = "pseudo-rgbd-run"
 # 1: no format fields, stats.observer_errors; 2: format fields, errors; 3: map, stats.odometry_frames; 4: stats
-# points_triangulated, frames_refined, refine_s; 5: preset, config {preset, slam, loop, dense, viz} (docs/OUTPUTS.md)
-RUN_FORMAT_VERSION = 7
+# points_triangulated, frames_refined, refine_s; 5: preset, config {preset, slam, loop, dense, viz}; 6:
+# stats.cv_predictions; 7: adapt.slam_pass, slam_pass_s, sparse_frames; 8: adapt.depth_unit_scale (docs/OUTPUTS.md)
+RUN_FORMAT_VERSION = 8
 JOURNAL_NAME = "trajectory.partial.tum"
 
 
