@@ -56,6 +56,7 @@ def run(args) -> int:
                       skip=args.skip, lr=args.lr, work_dir=args.work_dir, device=args.device,
                       overrides=args.overrides, sparse_depth=sparse)
     print(f"[adapt] {res.iteration} iterations ({res.stop_reason}), {res.samples_per_s:.2f} samples/s; "
-          f"exported {Path(args.out)} ({meta['input_width']}x{meta['input_height']})")
+          f"exported {Path(args.out)} ({meta['input_width']}x{meta['input_height']}, depth units x "
+          f"{meta.get('depth_unit_scale', 1.0):.4g}: those of --init)")
     return 0
 
