@@ -50,6 +50,15 @@ def test_adapt_in_run_trains_writes_and_reuses_the_adapted_model(video, tmp_path
     assert again["reused"] is True and again["iterations"] == first["iterations"]
     assert (model / "depth.onnx").stat().st_mtime_ns == stamp
 
+    # a model adapted before adapt kept its init's depth units (a record without depth_unit_scale) is not reused
+    rec = json.loads((model / "adapt.json").read_text())
+    del rec["depth_unit_scale"]
+    (model / "adapt.json").write_text(json.dumps(rec))
+    assert _run(video, out, "--adapt", "0.02") == 0
+    redo = json.loads((out / "run.json").read_text())["adapt"]
+    assert redo["reused"] is False and redo["depth_unit_scale"] > 0
+    assert "depth_unit_scale" in json.loads((model / "adapt.json").read_text())
+
     # another budget adapts again (its own checkpoint folder), and a changed input is not reused either
     assert _run(video, out, "--adapt", "0.04") == 0
     more = json.loads((out / "run.json").read_text())["adapt"]

@@ -179,7 +179,9 @@ def adapt_cached(input_path: str, init: str | Path, out: str | Path, minutes: fl
             rec = json.loads(rec_path.read_text())
         except (OSError, ValueError):
             rec = {}
-        if all(rec.get(k) == v for k, v in want.items()) and rec.get("stop_reason") != "signal":
+        # a record without depth_unit_scale: a model adapted before adapt kept its init's units, adapted again
+        if (all(rec.get(k) == v for k, v in want.items()) and rec.get("stop_reason") != "signal"
+                and "depth_unit_scale" in rec):
             return out, {**rec, "reused": True, "wall_s": 0.0}
     rec_path.unlink(missing_ok=True)  # the folder is about to hold another model
     if work_dir is None:  # one checkpoint folder per setting: never resume another input's or budget's training
