@@ -35,6 +35,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from pseudo_rgbd.io.trajectory import write_atomic  # noqa: E402
 from pseudo_rgbd.paths import MODELS_DIR, data_dir  # noqa: E402
 
 PY = sys.executable
@@ -180,7 +181,7 @@ def _say_what_it_saw(model_json: Path) -> None:
     m["never_saw"] = ("any 7-Scenes frame (its KITTI teacher, models/kitti, was fine-tuned from the models/7scenes "
                       "weights, which trained on 7-Scenes 0-799: no 7-Scenes image reaches this model, only that "
                       "teacher's KITTI depth); every generated seed below 10; no sensor depth or pose of a real image")
-    model_json.write_text(json.dumps(m, indent=2) + "\n")
+    write_atomic(model_json, json.dumps(m, indent=2) + "\n")
 
 
 def main() -> int:

@@ -30,6 +30,12 @@ def save_checkpoint(path: str | Path, depth_net, pose_net, config: dict, iterati
     ckpt = {"depth_net": depth_net.state_dict(), "pose_net": pose_net.state_dict(), "config": dict(config),
             "iteration": int(iteration), "metrics": dict(metrics or {})}
     ckpt.update(extra)
+    return save_checkpoint_dict(path, ckpt)
+
+
+def save_checkpoint_dict(path: str | Path, ckpt: dict) -> Path:
+    """Write a checkpoint dict atomically (tmp file + rename); returns the path."""
+    path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     torch.save(ckpt, tmp)
     tmp.replace(path)

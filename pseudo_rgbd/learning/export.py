@@ -230,7 +230,8 @@ def set_depth_unit_scale(model_dir, scale: float, note: str) -> dict:
     """Record in a model folder that its depth and pose translation are multiplied by ``scale`` (model.json
     "depth_unit_scale" and "depth_unit_note", weights.pt "depth_unit_scale", so a re-export keeps it), both written
     atomically; returns the new model.json dict."""
-    from .checkpoint import load_checkpoint
+    from ..io.trajectory import write_atomic
+    from .checkpoint import load_checkpoint, save_checkpoint_dict
 
     out = Path(model_dir)
     meta = json.loads((out / "model.json").read_text())
@@ -239,12 +240,8 @@ def set_depth_unit_scale(model_dir, scale: float, note: str) -> dict:
     if (out / "weights.pt").is_file():
         ck = load_checkpoint(out / "weights.pt")
         ck["depth_unit_scale"] = float(scale)
-        tmp = out / "weights.pt.tmp"
-        torch.save(ck, tmp)
-        tmp.replace(out / "weights.pt")
-    tmp = out / "model.json.tmp"
-    tmp.write_text(json.dumps(meta, indent=2, default=_json_default) + "\n")
-    tmp.replace(out / "model.json")
+        save_checkpoint_dict(out / "weights.pt", ck)
+    write_atomic(out / "model.json", json.dumps(meta, indent=2, default=_json_default) + "\n")
     return meta
 
 

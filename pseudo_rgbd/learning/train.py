@@ -755,9 +755,7 @@ def export_trained(ckpt_path: str | Path, model_dir: str | Path, input_size=None
     ck = ckpt_io.load_checkpoint(ckpt_path)
     slim = {k: ck[k] for k in ("depth_net", "pose_net", "config", "iteration", "metrics", "init", "train_state")
             if k in ck}
-    tmp = model_dir / "weights.pt.tmp"
-    torch.save(slim, tmp)
-    os.replace(tmp, model_dir / "weights.pt")
+    ckpt_io.save_checkpoint_dict(model_dir / "weights.pt", slim)
     TrainConfig.from_dict(ck["config"]).dump_yaml(
         model_dir / "train_config.yaml", header=f"training config of this model ({int(ck['iteration'])} iterations)")
     import shutil
